@@ -1,0 +1,246 @@
+"""Solve the centroidal dynamics by SQP over sparse QPs, re-linearising the torque."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import piqp
+import proxsuite
+
+from capgen.geometry import FloatArray
+from capgen.kinodynamics.centroidal_problem import (
+    GRAVITY,
+    N_TERMINAL,
+    CentroidalQP,
+    CentroidalReference,
+    CentroidalSettings,
+    Linearization,
+    build_centroidal_qp,
+    corner_positions,
+)
+from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
+from capgen.kinodynamics.contacts import ContactSchedule
+
+_SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+
+
+@dataclass(frozen=True)
+class CentroidalSolution:
+    """Outcome of the centroidal SQP; ``found`` is data, not an exception.
+
+    Attributes:
+        found: Every QP solved to tolerance and the SQP converged (exact dynamics hold).
+        at_rest: The terminal slack is within tolerance: ``l(T) = k(T) = 0`` with zero rates.
+        reason: ``converged``, ``qp_failed:<status>`` or ``sqp_not_converged``.
+        trajectory: Knot trajectory of the last iterate (``None`` if no QP was solved).
+        terminal_slack: Largest terminal slack, mass-normalised (m/s, m^2/s, m/s^2, m^2/s^2).
+        angular_momentum_excess: Largest excess of ``|k|`` over its bound / m [m^2/s].
+        com_box_excess: Largest excess of the CoM over its box above the soles [m].
+        torque_residual: Largest error of the exact bilinear angular-momentum dynamics
+            ``|k_{i+1} - k_i - dt sum (p - r_i) x f|`` / (m dt) [m^2/s^2].
+        qp_primal_residual: Largest QP constraint violation recomputed here (mass-normalised).
+        iterations: SQP iterations (not counting the torque-free first pass).
+        build_time: Seconds spent building QPs.
+        solve_time: Seconds spent inside ProxSuite.
+    """
+
+    found: bool
+    at_rest: bool
+    reason: str
+    trajectory: CentroidalTrajectory | None
+    terminal_slack: float
+    angular_momentum_excess: float
+    com_box_excess: float
+    torque_residual: float
+    qp_primal_residual: float
+    iterations: int
+    build_time: float
+    solve_time: float
+
+
+#: QP backends the workspace can use. ``piqp`` (proximal interior point) is the default: on
+#: these problems it is 5 to 25 times faster than ProxSuite's sparse backend and as accurate
+#: (see docs/benchmarks.md); ``proxsuite`` stays selectable as the cross-check.
+QP_BACKENDS: tuple[str, ...] = ("piqp", "proxsuite")
+
+
+class QPWorkspace:
+    """QP solver state of one worker: backend choice, tolerances, reusable settings.
+
+    Attributes:
+        backend: ``piqp`` or ``proxsuite``.
+        eps_abs: Absolute tolerance on primal and dual residuals (mass-normalised units).
+    """
+
+    def __init__(self, backend: str = "piqp", eps_abs: float = 1e-7) -> None:
+        if backend not in QP_BACKENDS:
+            raise ValueError(f"qp backend '{backend}' is not one of {QP_BACKENDS}")
+        self.backend = backend
+        self.eps_abs = eps_abs
+
+    def solve(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
+        """Solve ``qp``; returns ``(z, status)`` with status ``solved`` or the solver's name."""
+        if self.backend == "piqp":
+            return self._solve_piqp(qp)
+        return self._solve_proxsuite(qp)
+
+    def _solve_piqp(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
+        solver = piqp.SparseSolver()
+        solver.settings.eps_abs = self.eps_abs
+        solver.settings.eps_rel = 1e-9
+        solver.settings.max_iter = 500
+        solver.settings.verbose = False
+        lower = np.where(qp.lower <= -1e19, -np.inf, qp.lower)
+        upper = np.where(qp.upper >= 1e19, np.inf, qp.upper)
+        solver.setup(qp.H, qp.g, qp.A, qp.b, qp.C, lower, upper)
+        status = solver.solve()
+        x = np.array(solver.result.x)
+        return x, ("solved" if status == piqp.PIQP_SOLVED else str(status.name))
+
+    def _solve_proxsuite(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
+        solver = proxsuite.proxqp.sparse.QP(qp.H.shape[0], qp.A.shape[0], qp.C.shape[0])
+        settings = solver.settings
+        settings.eps_abs = self.eps_abs
+        settings.eps_rel = 0.0
+        # ProxSuite's default 1e-4 certificate declared feasible SQP steps infeasible here, and
+        # warm starts from the previous SQP iterate made it 10x slower, so neither is used.
+        settings.eps_primal_inf = 1e-9
+        settings.eps_dual_inf = 1e-9
+        settings.max_iter = 4000
+        settings.verbose = False
+        solver.init(qp.H, qp.g, qp.A, qp.b, qp.C, qp.lower, qp.upper)
+        solver.solve()
+        status = solver.results.info.status
+        x = np.array(solver.results.x)
+        return x, ("solved" if status == _SOLVED else str(status.name))
+
+
+def _violation(qp: CentroidalQP, z: FloatArray) -> float:
+    """Largest violation of the QP's equality and inequality rows (mass-normalised)."""
+    cz = qp.C @ z
+    return float(max(np.max(np.abs(qp.A @ z - qp.b), initial=0.0),
+                     np.max(qp.lower - cz, initial=0.0), np.max(cz - qp.upper, initial=0.0)))
+
+
+def _trajectory(schedule: ContactSchedule, qp: CentroidalQP, z: FloatArray,
+                mass: float) -> tuple[CentroidalTrajectory, FloatArray, FloatArray]:
+    """Knot trajectory of a QP solution, the mass-normalised forces (N+1, n_c, 4, 3) and the
+    exact torques per unit mass (N+1, 3)."""
+    lay = qp.layout
+    corners = corner_positions(schedule)
+    forces = np.zeros((lay.n_knots, len(schedule.contacts), 4, 3))
+    for b, (i, j) in enumerate(lay.blocks):
+        forces[i, j] = z[lay.force(b): lay.force(b) + 12].reshape(4, 3)
+    states = z[: lay.force_offset].reshape(lay.n_knots, 9)
+    com = states[:, 0:3]
+    levers = corners[None, :, :, :] - com[:, None, None, :]
+    tau_exact = np.cross(levers, forces).sum(axis=(1, 2))
+    traj = CentroidalTrajectory(
+        times=schedule.times, com=com.copy(), linear_momentum=mass * states[:, 3:6],
+        angular_momentum=mass * states[:, 6:9], forces=mass * forces, corners=corners,
+    )
+    return traj, forces, tau_exact
+
+
+def solve_centroidal(
+    schedule: ContactSchedule,
+    mass: float,
+    initial: CentroidalState,
+    angular_momentum_max: FloatArray,
+    com_lower_in_foot: FloatArray,
+    com_upper_in_foot: FloatArray,
+    settings: CentroidalSettings,
+    workspace: QPWorkspace,
+    reference: CentroidalReference | None = None,
+    warm_start: CentroidalTrajectory | None = None,
+) -> CentroidalSolution:
+    """Optimise the centroidal motion of a schedule from an initial state.
+
+    A torque-free pass (or ``warm_start``) gives the first linearisation point; then each SQP
+    iteration linearises the bilinear torque about the last iterate inside the CoM trust region
+    until the CoM step and the exact torque residual are below tolerance.
+    """
+    build_time = solve_time = 0.0
+    args = (schedule, mass, initial.com, initial.linear_momentum, initial.angular_momentum,
+            angular_momentum_max, com_lower_in_foot, com_upper_in_foot, settings)
+    lin: Linearization | None = None
+    if warm_start is not None:
+        lin = _linearization_of(warm_start, mass)
+    else:
+        t0 = time.perf_counter()
+        qp0 = build_centroidal_qp(*args, linearization=None, reference=reference)
+        t1 = time.perf_counter()
+        z, status = workspace.solve(qp0)
+        solve_time += time.perf_counter() - t1
+        build_time += t1 - t0
+        if status != "solved":
+            return CentroidalSolution(False, False, f"qp_failed:{status}", None, np.inf, np.inf,
+                                      np.inf, np.inf, np.inf, 0, build_time, solve_time)
+        traj0, forces0, _ = _trajectory(schedule, qp0, z, mass)
+        lin = Linearization(com=traj0.com, forces=forces0)
+    traj: CentroidalTrajectory | None = None
+    converged = False
+    iterations = 0
+    slack = k_excess = com_excess = residual = violation = np.inf
+    status = "not_run"
+    for iterations in range(1, settings.max_iterations + 1):
+        t0 = time.perf_counter()
+        qp = build_centroidal_qp(*args, linearization=lin, reference=reference)
+        t1 = time.perf_counter()
+        z, status = workspace.solve(qp)
+        solve_time += time.perf_counter() - t1
+        build_time += t1 - t0
+        if status != "solved":
+            break
+        traj, forces, tau_exact = _trajectory(schedule, qp, z, mass)
+        nf = qp.layout.slack_offset
+        violation = _violation(qp, z)
+        slack = float(np.max(z[nf: nf + N_TERMINAL]))
+        n_bound = qp.layout.n_knots - 1
+        k_excess = float(np.max(z[nf + N_TERMINAL: nf + N_TERMINAL + n_bound]))
+        com_excess = float(np.max(z[nf + N_TERMINAL + n_bound:]))
+        residual = _torque_residual(traj, tau_exact, mass)
+        step = float(np.max(np.abs(traj.com - lin.com)))
+        lin = Linearization(com=traj.com, forces=forces)
+        if step < settings.step_tolerance and residual < settings.torque_residual_tolerance:
+            converged = True
+            break
+    if status != "solved":
+        reason = f"qp_failed:{status}"
+    else:
+        reason = "converged" if converged else "sqp_not_converged"
+    found = converged and violation < 1e-4
+    tol = settings.terminal_tolerance
+    at_rest = (found and _terminal_error(traj, mass) <= tol and k_excess <= tol
+               and com_excess <= tol)
+    return CentroidalSolution(found, at_rest, reason, traj, slack, k_excess, com_excess,
+                              residual, violation, iterations, build_time, solve_time)
+
+
+def _torque_residual(traj: CentroidalTrajectory, tau_exact: FloatArray, mass: float) -> float:
+    dk = np.diff(traj.angular_momentum, axis=0) / (mass * traj.dt)
+    return float(np.max(np.abs(dk - tau_exact[:-1])))
+
+
+def _terminal_error(traj: CentroidalTrajectory | None, mass: float) -> float:
+    """Largest terminal quantity recomputed from the exact dynamics, mass-normalised."""
+    if traj is None:
+        return np.inf
+    f_sum = traj.forces[-1].sum(axis=(0, 1)) / mass
+    levers = traj.corners - traj.com[-1][None, None, :]
+    tau = np.cross(levers, traj.forces[-1]).sum(axis=(0, 1)) / mass
+    return float(max(
+        np.max(np.abs(traj.linear_momentum[-1])) / mass,
+        np.max(np.abs(traj.angular_momentum[-1])) / mass,
+        np.max(np.abs(f_sum + GRAVITY)),
+        np.max(np.abs(tau)),
+    ))
+
+
+def _linearization_of(traj: CentroidalTrajectory, mass: float) -> Linearization:
+    return Linearization(com=traj.com, forces=traj.forces / mass)
+
+
+__all__ = ["N_TERMINAL", "CentroidalSolution", "QPWorkspace", "solve_centroidal"]

@@ -1,0 +1,37 @@
+# PAL Robotics Talos (about 90 kg, 38 velocity DoF) from the installed example-robot-data.
+name: talos
+urdf: talos_data/robots/talos_reduced.urdf   # relative to example-robot-data's robots folder
+srdf: talos_data/srdf/talos.srdf
+srdf_posture: half_sitting
+swing_clearance: 0.05          # [m] free foot lifted above its reference placement
+end_effectors:
+  left_foot:
+    frame: left_sole_link      # URDF frame: Z up out of the sole, X to the toes
+    half_length: 0.10          # [m] along X
+    half_width: 0.065          # [m] along Y
+  right_foot:
+    frame: right_sole_link
+    half_length: 0.10
+    half_width: 0.065
+  left_palm:                   # Talos has a gripper, no palm: the closed gripper's end face
+    frame: left_palm
+    parent: gripper_left_base_link
+    offset_xyz: [0.0, 0.0, -0.10]   # [m] in the parent frame, at the fingertips
+    normal_axis: "+z"          # contact normal points back up the forearm, toward the robot
+    forward_axis: "+x"
+    half_length: 0.03
+    half_width: 0.03
+  right_palm:
+    frame: right_palm
+    parent: gripper_right_base_link
+    offset_xyz: [0.0, 0.0, -0.10]
+    normal_axis: "+z"
+    forward_axis: "-x"         # the right gripper frame is the left one turned about Z
+    half_length: 0.03
+    half_width: 0.03
+limits:
+  angular_momentum_max: [5.0, 5.0, 3.0]   # [kg m^2/s] per world axis
+  com_lower_in_foot: [-0.30, -0.30, 0.60] # [m] CoM box in a standing sole's heading frame
+  com_upper_in_foot: [0.30, 0.30, 1.00]
+  position_margin: 0.0                    # [rad] kept inside URDF joint limits
+  torque_scale: 1.0                       # [-] fraction of URDF effort limits allowed
