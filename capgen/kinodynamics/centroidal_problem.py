@@ -72,7 +72,7 @@ class CentroidalSettings:
     w_angular_momentum_rate: float = 0.01
     w_force: float = 1e-3
     w_track_com: float = 100.0
-    w_track_angular_momentum: float = 1.0
+    w_track_angular_momentum: float = 100.0
     terminal_penalty: float = 1e3
     terminal_tolerance: float = 1e-3
     qp_eps_abs: float = 1e-7

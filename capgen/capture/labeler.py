@@ -1,0 +1,179 @@
+"""Label a capture problem with the kino-dynamic optimiser (pure: no Ray, no MLflow)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from capgen.capture.problem import CaptureMotion, CaptureProblem, capture_end_effector
+from capgen.errors import CapgenError, ProblemError
+from capgen.kinodynamics.centroidal_state import CentroidalState
+from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
+from capgen.kinodynamics.optimizer import (
+    REASONS,
+    KinoDynamicOptimizer,
+    KinoDynamicResult,
+    KinoDynamicSettings,
+)
+from capgen.robot.robot_model import RobotModel
+
+
+@dataclass(frozen=True)
+class CaptureSettings:
+    """How capture problems become optimiser runs (DESIGN.md "capture problem defaults").
+
+    Attributes:
+        dt: Knot spacing [s].
+        zero_step_horizon: Horizon of a zero-step capture [s].
+        post_touchdown_horizon: Horizon after touch-down of a one-step capture [s].
+        touchdown_times: Touch-down times tried in order, first success wins [s].
+        optimizer: Kino-dynamic optimiser settings.
+    """
+
+    dt: float = 0.1
+    zero_step_horizon: float = 1.5
+    post_touchdown_horizon: float = 1.0
+    touchdown_times: tuple[float, ...] = (0.2, 0.4, 0.6)
+    optimizer: KinoDynamicSettings = field(default_factory=KinoDynamicSettings)
+
+
+@dataclass(frozen=True)
+class CaptureResult:
+    """Label of one capture problem.
+
+    Attributes:
+        captured: ``True``/``False``, or ``None`` when the problem could not be evaluated.
+        reason: ``captured``, a rejection reason of the optimiser, or ``invalid:<field>: ...``
+            / ``error:<type>`` for problems that could not be evaluated.
+        touchdown_s: Touch-down time that captured (one-step), else ``None`` [s].
+        solve_ms: Wall time of the whole label [ms].
+        iterations: Dynamics/kinematics iterations of the deciding attempt.
+        attempts: ``(touchdown_s, reason)`` of every attempt, in order.
+        residuals: The numbers that decided the deciding attempt.
+        timings: Seconds per stage of the deciding attempt.
+        motion_result: The deciding optimiser result (trajectories in the canonical,
+            left-stance frame) when trajectories were asked for.
+    """
+
+    captured: bool | None
+    reason: str
+    touchdown_s: float | None = None
+    solve_ms: float = 0.0
+    iterations: int = 0
+    attempts: tuple[tuple[float | None, str], ...] = ()
+    residuals: Mapping[str, float] = field(default_factory=dict)
+    timings: Mapping[str, float] = field(default_factory=dict)
+    motion_result: KinoDynamicResult | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (no trajectories)."""
+        return {
+            "captured": self.captured,
+            "reason": self.reason,
+            "touchdown_s": self.touchdown_s,
+            "solve_ms": round(self.solve_ms, 3),
+            "iterations": self.iterations,
+            "attempts": [[t, r] for t, r in self.attempts],
+            "residuals": {k: _finite_or_none(v) for k, v in self.residuals.items()},
+        }
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
+
+
+def capture_schedule(problem: CaptureProblem, robot: RobotModel, settings: CaptureSettings,
+                     touchdown_s: float | None) -> ContactSchedule:
+    """Contact schedule of a (canonical or not) capture problem and touch-down time."""
+    stance_name = f"{problem.stance_foot}_foot"
+    ee = robot.config.end_effectors
+    stance = ContactPhase(stance_name, tuple(problem.stance_foot_pose), 0.0, np.inf,
+                          ee[stance_name].half_length, ee[stance_name].half_width)
+    capture_ee = capture_end_effector(problem.motion, problem.stance_foot)
+    if capture_ee is None or problem.capture_pose is None:
+        return ContactSchedule((stance,), settings.zero_step_horizon, settings.dt)
+    if touchdown_s is None:
+        raise ProblemError("touchdown_s", "a one-step schedule needs a touch-down time")
+    capture = ContactPhase(capture_ee, tuple(problem.capture_pose), touchdown_s, np.inf,
+                           ee[capture_ee].half_length, ee[capture_ee].half_width)
+    return ContactSchedule((stance, capture), touchdown_s + settings.post_touchdown_horizon,
+                           settings.dt)
+
+
+class CaptureLabeler:
+    """Decides capturability of problems for one robot; one instance per worker process."""
+
+    def __init__(self, robot: RobotModel, settings: CaptureSettings | None = None) -> None:
+        self.robot = robot
+        self.settings = settings or CaptureSettings()
+        self.optimizer = KinoDynamicOptimizer(robot, self.settings.optimizer)
+
+    def label(self, problem: CaptureProblem | Mapping[str, Any],
+              keep_trajectories: bool = False) -> CaptureResult:
+        """Label one problem; bad input gives ``captured=None`` and a reason naming the field.
+
+        Right-stance problems are mirrored to left stance first (see
+        :meth:`CaptureProblem.canonical`).
+        """
+        t0 = time.perf_counter()
+        try:
+            parsed = (problem if isinstance(problem, CaptureProblem)
+                      else CaptureProblem.from_dict(problem))
+        except ProblemError as e:
+            return CaptureResult(None, f"invalid:{e}", solve_ms=_ms(t0))
+        canonical = parsed.canonical()
+        state = CentroidalState(np.array(canonical.com_position),
+                                np.array(canonical.linear_momentum),
+                                np.array(canonical.angular_momentum))
+        touchdowns: tuple[float | None, ...] = (
+            self.settings.touchdown_times if canonical.motion.is_one_step else (None,))
+        attempts: list[tuple[float | None, str]] = []
+        best: tuple[float | None, KinoDynamicResult] | None = None
+        for touchdown in touchdowns:
+            schedule = capture_schedule(canonical, self.robot, self.settings, touchdown)
+            result = self.optimizer.optimize(schedule, state, keep_trajectories=keep_trajectories)
+            attempts.append((touchdown, result.reason))
+            if best is None or _progress(result) > _progress(best[1]):
+                best = (touchdown, result)
+            if result.feasible:
+                break
+        assert best is not None
+        touchdown, result = best
+        return CaptureResult(
+            captured=result.feasible,
+            reason="captured" if result.feasible else result.reason,
+            touchdown_s=touchdown if result.feasible else None,
+            solve_ms=_ms(t0),
+            iterations=result.iterations,
+            attempts=tuple(attempts),
+            residuals=result.residuals,
+            timings=result.timings,
+            motion_result=result if keep_trajectories else None,
+        )
+
+    def label_safely(self, problem: CaptureProblem | Mapping[str, Any]) -> CaptureResult:
+        """:meth:`label`, turning any exception into ``captured=None, reason=error:<type>``
+        so that one bad sample never kills a batch."""
+        t0 = time.perf_counter()
+        try:
+            return self.label(problem)
+        except (CapgenError, ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) \
+                as e:
+            return CaptureResult(None, f"error:{type(e).__name__}", solve_ms=_ms(t0))
+
+
+def _progress(result: KinoDynamicResult) -> int:
+    """How far an attempt got through the checks (a later rejection is a closer miss)."""
+    return len(REASONS) if result.feasible else REASONS.index(result.reason)
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+__all__ = ["CaptureLabeler", "CaptureMotion", "CaptureResult", "CaptureSettings",
+           "capture_schedule"]

@@ -1,0 +1,274 @@
+"""The iterative kino-dynamic optimiser: centroidal dynamics <-> whole-body kinematics.
+
+Given a contact schedule and an initial state, it alternates the centroidal SQP (tracking the
+kinematic CoM and angular momentum after the first pass) and the whole-body tracking (following
+the dynamic CoM and momenta) until both agree, then checks every claim before calling the
+motion feasible: the QPs solved and the SQP converged, the motion ends at rest, contacts held,
+the swing end-effector reached its pose, joint limits and torques respected, consensus reached.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from capgen.geometry import FloatArray
+from capgen.kinodynamics.centroidal_problem import CentroidalReference, CentroidalSettings
+from capgen.kinodynamics.centroidal_qp import CentroidalSolution, QPWorkspace, solve_centroidal
+from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
+from capgen.kinodynamics.contacts import ContactSchedule
+from capgen.kinodynamics.inverse_dynamics import joint_torques
+from capgen.kinodynamics.whole_body import (
+    InitialState,
+    KinematicsSettings,
+    SwingPath,
+    WholeBodyTrajectory,
+    fit_initial_state,
+    free_end_effector_targets,
+    reference_configuration_on,
+    track_centroidal,
+)
+from capgen.robot.robot_model import RobotModel
+
+#: Reasons a motion can be rejected, in the order they are checked.
+REASONS: tuple[str, ...] = (
+    "feasible",
+    "initial_state_unreachable",
+    "dynamics_not_converged",
+    "dynamics_infeasible",
+    "kinematics_unreachable",
+    "no_consensus",
+    "torque_limit",
+)
+
+
+@dataclass(frozen=True)
+class KinoDynamicSettings:
+    """Settings and tolerances of the kino-dynamic optimiser.
+
+    Attributes:
+        centroidal: Centroidal SQP settings (friction, weights, trust region).
+        kinematics: Whole-body kinematics settings.
+        min_iterations: Dynamics/kinematics iterations at least (paper: 3).
+        max_iterations: Iterations at most while consensus is not reached.
+        qp_backend: ``piqp`` or ``proxsuite`` for the centroidal QPs.
+        tol_initial_com: Largest CoM error of the fitted initial state [m].
+        tol_initial_contact: Largest contact error of the fitted initial state [m, rad].
+        tol_initial_momentum: Largest momentum error of ``v0``, mass-normalised [m/s, m^2/s].
+        tol_contact: Largest drift of a held contact along the motion [m, rad].
+        tol_touchdown: Largest error of the swing end-effector at touch-down [m, rad].
+        tol_joint_limit: Largest joint-limit excursion [rad].
+        tol_consensus_com: Largest CoM mismatch dynamics vs kinematics [m].
+        tol_consensus_linear: Largest linear momentum mismatch / m [m/s].
+        tol_consensus_angular: Largest angular momentum mismatch / m [m^2/s].
+        check_torques: Whether the inverse-dynamics torque check runs.
+        early_exit: Stop after the first dynamics pass when it cannot come to rest: later
+            passes only change its cost (tracking), never its constraints.
+    """
+
+    centroidal: CentroidalSettings = field(default_factory=CentroidalSettings)
+    kinematics: KinematicsSettings = field(default_factory=KinematicsSettings)
+    min_iterations: int = 3
+    max_iterations: int = 5
+    qp_backend: str = "piqp"
+    tol_initial_com: float = 5e-3
+    tol_initial_contact: float = 5e-3
+    tol_initial_momentum: float = 1e-3
+    tol_contact: float = 5e-3
+    tol_touchdown: float = 1e-2
+    tol_joint_limit: float = 1e-3
+    tol_consensus_com: float = 2e-2
+    tol_consensus_linear: float = 5e-2
+    tol_consensus_angular: float = 2e-2
+    check_torques: bool = True
+    early_exit: bool = True
+
+
+@dataclass(frozen=True)
+class KinoDynamicResult:
+    """Outcome of one optimisation; infeasibility is data, not an exception.
+
+    Attributes:
+        feasible: Every check passed.
+        reason: First failed check (see ``REASONS``) or ``feasible``.
+        iterations: Dynamics/kinematics iterations run.
+        residuals: The numbers that decided (names with units in ``RESIDUAL_UNITS``).
+        timings: Seconds per stage (``initial``, ``dynamics``, ``kinematics``, ``torques``).
+        centroidal: Last centroidal trajectory, if any.
+        whole_body: Last whole-body trajectory, if any.
+        torques: Joint torques along the motion (N, nv - 6) [N m], if checked.
+    """
+
+    feasible: bool
+    reason: str
+    iterations: int
+    residuals: dict[str, float]
+    timings: dict[str, float]
+    centroidal: CentroidalTrajectory | None = None
+    whole_body: WholeBodyTrajectory | None = None
+    torques: FloatArray | None = None
+
+
+class KinoDynamicOptimizer:
+    """Kino-dynamic optimiser of one robot; holds the QP workspace of its worker."""
+
+    def __init__(self, robot: RobotModel, settings: KinoDynamicSettings | None = None) -> None:
+        self.robot = robot
+        self.settings = settings or KinoDynamicSettings()
+        self.workspace = QPWorkspace(self.settings.qp_backend)
+
+    def initial_state(self, schedule: ContactSchedule, state: CentroidalState) -> InitialState:
+        """Fit ``(q0, v0)``: held contacts at ``t = 0`` on their poses, CoM and momenta matched,
+        free end-effectors at their reference placement relative to the first held sole."""
+        held = [c for c in schedule.contacts if c.is_active(0.0)]
+        feet = [c for c in held if c.end_effector.endswith("foot")] or held
+        free = [n for n in self.robot.end_effectors if n not in {c.end_effector for c in held}]
+        targets = free_end_effector_targets(self.robot, feet[0], free)
+        q_guess = reference_configuration_on(self.robot, feet[0])
+        return fit_initial_state(self.robot, {c.end_effector: c.placement for c in held},
+                                 targets, state, q_guess, self.settings.kinematics)
+
+    def optimize(self, schedule: ContactSchedule, state: CentroidalState | None = None,
+                 q0: FloatArray | None = None, v0: FloatArray | None = None,
+                 keep_trajectories: bool = True) -> KinoDynamicResult:
+        """Optimise a motion for ``schedule`` from a centroidal ``state`` or a whole-body
+        ``(q0, v0)`` (angular momentum may be non-zero); see the module docstring."""
+        s = self.settings
+        robot = self.robot
+        timings = {"initial": 0.0, "dynamics": 0.0, "kinematics": 0.0, "torques": 0.0}
+        t0 = time.perf_counter()
+        if q0 is not None and v0 is not None:
+            pin.computeCentroidalMomentum(robot.model, robot.data, q0, v0)
+            state = CentroidalState(np.array(robot.data.com[0]),
+                                    np.array(robot.data.hg.linear),
+                                    np.array(robot.data.hg.angular))
+            init = InitialState(q0, v0, 0.0, 0.0, 0.0)
+        elif state is not None:
+            init = self.initial_state(schedule, state)
+        else:
+            raise ValueError("optimize() needs a centroidal state or both q0 and v0")
+        timings["initial"] = time.perf_counter() - t0
+        residuals: dict[str, float] = {
+            "initial_com_m": init.com_error,
+            "initial_contact": init.contact_error,
+            "initial_momentum": init.momentum_error,
+        }
+        if (init.com_error > s.tol_initial_com or init.contact_error > s.tol_initial_contact
+                or init.momentum_error > s.tol_initial_momentum):
+            return KinoDynamicResult(False, "initial_state_unreachable", 0, residuals, timings)
+        swings = self._swing_paths(schedule, init.q)
+        limits = robot.config.limits
+        reference: CentroidalReference | None = None
+        dyn: CentroidalSolution | None = None
+        kin: WholeBodyTrajectory | None = None
+        iterations = 0
+        for iterations in range(1, s.max_iterations + 1):
+            t1 = time.perf_counter()
+            dyn = solve_centroidal(
+                schedule, robot.mass, state, np.array(limits.angular_momentum_max),
+                np.array(limits.com_lower_in_foot), np.array(limits.com_upper_in_foot),
+                s.centroidal, self.workspace, reference=reference,
+                warm_start=dyn.trajectory if dyn is not None else None)
+            t2 = time.perf_counter()
+            timings["dynamics"] += t2 - t1
+            _dynamics_residuals(residuals, dyn)
+            if not dyn.found or dyn.trajectory is None:
+                # No converged motion: none was found that comes to rest. If the last iterate
+                # is still far from rest it is counted infeasible, else unresolved.
+                reason = ("dynamics_infeasible" if _far_from_rest(dyn, s.centroidal)
+                          else "dynamics_not_converged")
+                return self._result(False, reason, iterations, residuals, timings, dyn, kin,
+                                    None, keep_trajectories)
+            if not dyn.at_rest and s.early_exit:
+                return self._result(False, "dynamics_infeasible", iterations, residuals,
+                                    timings, dyn, kin, None, keep_trajectories)
+            kin = track_centroidal(robot, schedule, dyn.trajectory, init, swings, s.kinematics)
+            timings["kinematics"] += time.perf_counter() - t2
+            if not np.isfinite(kin.contact_error):
+                residuals["contact_error"] = kin.contact_error
+                return self._result(False, "kinematics_unreachable", iterations, residuals,
+                                    timings, dyn, kin, None, keep_trajectories)
+            _consensus_residuals(residuals, dyn.trajectory, kin, robot.mass)
+            reference = CentroidalReference(kin.com, kin.angular_momentum)
+            if iterations >= s.min_iterations and self._consensus(residuals):
+                break
+        assert dyn is not None and kin is not None and dyn.trajectory is not None
+        residuals["contact_error"] = kin.contact_error
+        residuals["touchdown_error"] = kin.touchdown_error
+        residuals["joint_limit_violation_rad"] = kin.joint_limit_violation
+        if not dyn.at_rest:
+            reason = "dynamics_infeasible"
+        elif (kin.contact_error > s.tol_contact or kin.touchdown_error > s.tol_touchdown
+              or kin.joint_limit_violation > s.tol_joint_limit):
+            reason = "kinematics_unreachable"
+        elif not self._consensus(residuals):
+            reason = "no_consensus"
+        else:
+            reason = "feasible"
+        torques = None
+        if s.check_torques and reason == "feasible":
+            t3 = time.perf_counter()
+            torques, base = joint_torques(robot, schedule, kin, dyn.trajectory)
+            timings["torques"] = time.perf_counter() - t3
+            ratio = float(np.max(np.abs(torques) / robot.tau_max[None, :]))
+            residuals["torque_ratio"] = ratio
+            residuals["base_wrench_residual"] = float(np.max(np.abs(base)))
+            if ratio > 1.0:
+                reason = "torque_limit"
+        return self._result(reason == "feasible", reason, iterations, residuals, timings, dyn,
+                            kin, torques, keep_trajectories)
+
+    def _consensus(self, residuals: dict[str, float]) -> bool:
+        s = self.settings
+        return (residuals["consensus_com_m"] <= s.tol_consensus_com
+                and residuals["consensus_linear"] <= s.tol_consensus_linear
+                and residuals["consensus_angular"] <= s.tol_consensus_angular)
+
+    def _swing_paths(self, schedule: ContactSchedule, q0: FloatArray) -> dict[str, SwingPath]:
+        """Paths of the end-effectors that make contact after ``t = 0``."""
+        paths: dict[str, SwingPath] = {}
+        for c in schedule.contacts:
+            if c.t_start > 1e-9:
+                start = self.robot.frame_placement(q0, c.end_effector)
+                clearance = (self.robot.config.swing_clearance
+                             if c.end_effector.endswith("foot") else 0.0)
+                paths[c.end_effector] = SwingPath(c.end_effector, start, c.placement,
+                                                  c.t_start, clearance)
+        return paths
+
+    @staticmethod
+    def _result(feasible: bool, reason: str, iterations: int, residuals: dict[str, float],
+                timings: dict[str, float], dyn: CentroidalSolution | None,
+                kin: WholeBodyTrajectory | None, torques: FloatArray | None,
+                keep: bool) -> KinoDynamicResult:
+        return KinoDynamicResult(
+            feasible, reason, iterations, residuals, timings,
+            centroidal=dyn.trajectory if (keep and dyn is not None) else None,
+            whole_body=kin if keep else None, torques=torques if keep else None)
+
+
+def _far_from_rest(dyn: CentroidalSolution, settings: CentroidalSettings) -> bool:
+    """Whether an unconverged SQP's last iterate misses rest by 10x the tolerance."""
+    worst = max(dyn.terminal_slack, dyn.angular_momentum_excess, dyn.com_box_excess)
+    return bool(worst > 10.0 * settings.terminal_tolerance)
+
+
+def _dynamics_residuals(residuals: dict[str, float], dyn: CentroidalSolution) -> None:
+    residuals["terminal_slack"] = dyn.terminal_slack
+    residuals["angular_momentum_excess"] = dyn.angular_momentum_excess
+    residuals["com_box_excess_m"] = dyn.com_box_excess
+    residuals["torque_residual"] = dyn.torque_residual
+    residuals["qp_violation"] = dyn.qp_primal_residual
+    residuals["sqp_iterations"] = float(dyn.iterations)
+
+
+def _consensus_residuals(residuals: dict[str, float], dyn: CentroidalTrajectory,
+                         kin: WholeBodyTrajectory, mass: float) -> None:
+    residuals["consensus_com_m"] = float(np.max(np.abs(dyn.com - kin.com)))
+    residuals["consensus_linear"] = float(
+        np.max(np.abs(dyn.linear_momentum - kin.linear_momentum)) / mass)
+    residuals["consensus_angular"] = float(
+        np.max(np.abs(dyn.angular_momentum - kin.angular_momentum)) / mass)

@@ -1,0 +1,419 @@
+"""Whole-body kinematics with Pinocchio: the initial state and the motion along the knots.
+
+Two pure steps, each a small damped least-squares or QP problem per knot:
+
+* :func:`fit_initial_state` finds ``(q0, v0)`` that puts the held contacts on their poses, the
+  CoM on ``r0`` and the free end-effectors at their reference placement, then the minimum-norm
+  ``v0`` that keeps the contacts fixed and produces the given momenta.
+* :func:`track_centroidal` moves the robot knot by knot: held contacts fixed (hard), the swing
+  end-effector along its path to the capture pose at touch-down, the CoM and centroidal momentum
+  of the dynamics tracked, joint limits respected (hard, ProxSuite box constraints).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+import proxsuite
+
+from capgen.geometry import FloatArray, yaw_frame
+from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
+from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
+from capgen.robot.robot_model import RobotModel
+
+_BIG = 1e20
+
+
+@dataclass(frozen=True)
+class KinematicsSettings:
+    """Weights and tolerances of the whole-body kinematics.
+
+    Attributes:
+        ik_max_iterations: Gauss-Newton iterations of the initial-state fit.
+        ik_damping: Levenberg-Marquardt damping of that fit [-].
+        w_contact: Weight of held contacts in the initial fit (6D, m and rad).
+        w_com: Weight of the CoM (initial fit and tracking) [1/m^2].
+        w_free: Weight of free end-effectors' reference placement in the initial fit.
+        w_posture: Weight of the reference posture (joints) [1/rad^2].
+        w_swing: Weight of the swing end-effector's path while tracking.
+        w_momentum: Weight of the centroidal momentum tracking (mass-normalised).
+        w_velocity: Regularisation of joint velocities while tracking [1/(rad/s)^2].
+        contact_gain: Fraction of a contact's drift corrected per knot [-].
+        posture_gain: Return rate toward the reference posture while tracking [1/s].
+        knot_iterations: Gauss-Newton re-linearisations of each knot's velocity QP.
+    """
+
+    ik_max_iterations: int = 40
+    ik_damping: float = 1e-6
+    w_contact: float = 1e3
+    w_com: float = 1e2
+    w_free: float = 1.0
+    w_posture: float = 1e-2
+    w_swing: float = 1e4
+    w_momentum: float = 1e2
+    w_velocity: float = 1e-3
+    contact_gain: float = 1.0
+    posture_gain: float = 1.0
+    knot_iterations: int = 2
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Fitted initial whole-body state and how well it meets its targets.
+
+    Attributes:
+        q: (nq,) configuration.
+        v: (nv,) velocity.
+        contact_error: Largest 6D error of the held contacts (m and rad mixed, max-norm).
+        com_error: Distance of the CoM from its target [m].
+        momentum_error: Largest error of ``A_g v`` against ``(l0, k0)``, mass-normalised.
+    """
+
+    q: FloatArray
+    v: FloatArray
+    contact_error: float
+    com_error: float
+    momentum_error: float
+
+
+@dataclass(frozen=True)
+class WholeBodyTrajectory:
+    """Knot values of the whole-body motion and its residuals.
+
+    Attributes:
+        times: (N+1,) [s].
+        q: (N+1, nq) configurations.
+        v: (N+1, nv) velocities (``v[i]`` moves ``q[i-1]`` to ``q[i]``; ``v[0]`` is ``v0``).
+        com: (N+1, 3) CoM [m].
+        linear_momentum: (N+1, 3) ``m dc/dt`` [kg m/s].
+        angular_momentum: (N+1, 3) about the CoM [kg m^2/s].
+        contact_error: Largest drift of any held contact (max-norm of its 6D error).
+        touchdown_error: 6D error of the swing end-effector at touch-down (0 without swing).
+        joint_limit_violation: Largest excursion beyond a joint limit [rad].
+    """
+
+    times: FloatArray
+    q: FloatArray
+    v: FloatArray
+    com: FloatArray
+    linear_momentum: FloatArray
+    angular_momentum: FloatArray
+    contact_error: float
+    touchdown_error: float
+    joint_limit_violation: float
+
+
+def _frame_error(model: pin.Model, data: pin.Data, fid: int, target: pin.SE3) -> FloatArray:
+    """``log6(oMf^-1 oMt)`` in the local frame (translation [m], rotation [rad])."""
+    return np.asarray(pin.log6(data.oMf[fid].actInv(target)).vector)
+
+
+def _local_jacobian(model: pin.Model, data: pin.Data, fid: int) -> FloatArray:
+    return np.asarray(pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL))
+
+
+def fit_initial_state(
+    robot: RobotModel,
+    held: Mapping[str, pin.SE3],
+    free_targets: Mapping[str, pin.SE3],
+    state: CentroidalState,
+    q_guess: FloatArray,
+    settings: KinematicsSettings,
+) -> InitialState:
+    """Initial ``(q0, v0)`` matching contacts, CoM and momenta (see the module docstring).
+
+    Args:
+        robot: The robot.
+        held: Contact frame placements of the end-effectors in contact at ``t = 0``.
+        free_targets: Desired placements of the free end-effectors (soft).
+        state: ``r0`` [m], ``l0`` [kg m/s], ``k0`` [kg m^2/s].
+        q_guess: Starting configuration (e.g. the reference posture moved onto the stance).
+        settings: Weights and iteration limits.
+    """
+    model, data = robot.model, robot.data
+    q = q_guess.copy()
+    ee = robot.end_effectors
+    for _ in range(settings.ik_max_iterations):
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        com = pin.centerOfMass(model, data, q, False)
+        J_com = pin.jacobianCenterOfMass(model, data, q, False)
+        rows, errs, weights = [], [], []
+        for name, target in held.items():
+            fid = ee[name].frame_id
+            rows.append(pin.Jlog6(data.oMf[fid].actInv(target)) @ _local_jacobian(model, data, fid))
+            errs.append(-_frame_error(model, data, fid, target))
+            weights.append(np.full(6, settings.w_contact))
+        for name, target in free_targets.items():
+            fid = ee[name].frame_id
+            rows.append(_local_jacobian(model, data, fid))
+            errs.append(-_frame_error(model, data, fid, target))
+            weights.append(np.full(6, settings.w_free))
+        rows.append(J_com)
+        errs.append(com - state.com)
+        weights.append(np.full(3, settings.w_com))
+        J_post = np.zeros((robot.nv - 6, robot.nv))
+        J_post[:, 6:] = np.eye(robot.nv - 6)
+        rows.append(J_post)
+        errs.append(q[7:] - robot.q_reference[7:])
+        weights.append(np.full(robot.nv - 6, settings.w_posture))
+        J = np.vstack(rows)
+        e = np.concatenate(errs)
+        w = np.concatenate(weights)
+        JW = J.T * w
+        dq = -np.linalg.solve(JW @ J + settings.ik_damping * np.eye(robot.nv), JW @ e)
+        q = pin.integrate(model, q, dq)
+        q[7:] = np.clip(q[7:], robot.q_lower[7:], robot.q_upper[7:])
+        if np.max(np.abs(dq)) < 1e-6:
+            break
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    contact_error = max(
+        (float(np.max(np.abs(_frame_error(model, data, ee[n].frame_id, t))))
+         for n, t in held.items()), default=0.0)
+    com_error = float(np.linalg.norm(pin.centerOfMass(model, data, q, False) - state.com))
+    v, momentum_error = _minimum_norm_velocity(robot, q, list(held), state)
+    return InitialState(q, v, contact_error, com_error, momentum_error)
+
+
+def _minimum_norm_velocity(robot: RobotModel, q: FloatArray, held: list[str],
+                           state: CentroidalState) -> tuple[FloatArray, float]:
+    """Least-norm ``v`` with held contacts still and ``A_g v = (l0, k0)``."""
+    model, data = robot.model, robot.data
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    Ag = pin.computeCentroidalMap(model, data, q)
+    rows = [_local_jacobian(model, data, robot.end_effectors[n].frame_id) for n in held]
+    target = [np.zeros(6) for _ in held]
+    rows.append(np.asarray(Ag) / robot.mass)
+    target.append(np.concatenate([state.linear_momentum, state.angular_momentum]) / robot.mass)
+    J = np.vstack(rows)
+    b = np.concatenate(target)
+    v = np.linalg.lstsq(J, b, rcond=None)[0]
+    return v, float(np.max(np.abs(J @ v - b)))
+
+
+@dataclass(frozen=True)
+class SwingPath:
+    """Path of a free end-effector from its start placement to a contact made at ``t_end``."""
+
+    name: str
+    start: pin.SE3
+    end: pin.SE3
+    t_end: float
+    clearance: float
+
+    def at(self, t: float) -> pin.SE3:
+        """Placement at time ``t`` [s]: smooth-step in position and rotation, lifted by a
+        parabola of peak ``clearance`` [m] along world Z."""
+        tau = min(max(t / self.t_end, 0.0), 1.0) if self.t_end > 0 else 1.0
+        s = tau * tau * (3.0 - 2.0 * tau)
+        p = (1 - s) * self.start.translation + s * self.end.translation
+        p = p + np.array([0.0, 0.0, 4.0 * self.clearance * tau * (1.0 - tau)])
+        rot = self.start.rotation @ pin.exp3(s * pin.log3(self.start.rotation.T
+                                                          @ self.end.rotation))
+        return pin.SE3(rot, p)
+
+
+class _VelocityQP:
+    """Persistent ProxSuite dense QPs for the per-knot velocity problem, one per n_eq."""
+
+    def __init__(self, nv: int) -> None:
+        self.nv = nv
+        self._qps: dict[int, proxsuite.proxqp.dense.QP] = {}
+
+    def solve(self, H: FloatArray, g: FloatArray, A: FloatArray, b: FloatArray,
+              v_lower: FloatArray, v_upper: FloatArray) -> tuple[FloatArray, bool]:
+        n_eq = A.shape[0]
+        qp = self._qps.get(n_eq)
+        if qp is None:
+            qp = proxsuite.proxqp.dense.QP(self.nv, n_eq, 0, True)
+            qp.settings.eps_abs = 1e-9
+            qp.settings.max_iter = 300
+            qp.settings.verbose = False
+            # Box bounds must be keywords: passed positionally they are silently ignored.
+            qp.init(H, g, A, b, None, None, None, l_box=v_lower, u_box=v_upper)
+            self._qps[n_eq] = qp
+        else:
+            qp.settings.initial_guess = (
+                proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT)
+            qp.update(H=H, g=g, A=A, b=b, l_box=v_lower, u_box=v_upper)
+        qp.solve()
+        ok = qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        return np.array(qp.results.x), ok
+
+
+_VELOCITY_QPS: dict[int, _VelocityQP] = {}
+
+
+def track_centroidal(
+    robot: RobotModel,
+    schedule: ContactSchedule,
+    target: CentroidalTrajectory,
+    initial: InitialState,
+    swings: Mapping[str, SwingPath],
+    settings: KinematicsSettings,
+) -> WholeBodyTrajectory:
+    """Whole-body motion along the knots that follows a centroidal trajectory.
+
+    At each knot ``i + 1`` the velocity ``v`` that moves ``q_i`` to ``q_{i+1} = q_i + dt v``
+    solves a QP that holds every contact active at both knots (hard rows), brings the swing
+    end-effector to its path, tracks the CoM ``r_{i+1}`` and the momenta ``(l, k)_{i+1}`` of
+    ``target`` and keeps every joint inside its limits (box rows). The QP is re-linearised at
+    the predicted ``q_{i+1}`` (Gauss-Newton at position level) ``knot_iterations`` times.
+    """
+    model, data = robot.model, robot.data
+    qp = _VELOCITY_QPS.setdefault(robot.nv, _VelocityQP(robot.nv))
+    dt = schedule.dt
+    n_knots = schedule.n_intervals + 1
+    qs = np.empty((n_knots, robot.nq))
+    vs = np.empty((n_knots, robot.nv))
+    qs[0], vs[0] = initial.q, initial.v
+    touchdown_error = 0.0
+    contact_error = 0.0
+    for i in range(n_knots - 1):
+        t_now, t_next = i * dt, (i + 1) * dt
+        held = [c for c in schedule.contacts if c.is_active(t_now) and c.is_active(t_next)]
+        moving = {n: p for n, p in swings.items() if t_now < p.t_end - 1e-9}
+        h_target = np.concatenate([target.linear_momentum[i + 1],
+                                   target.angular_momentum[i + 1]]) / robot.mass
+        v = vs[i].copy()
+        for _ in range(settings.knot_iterations):
+            q_next = pin.integrate(model, qs[i], v * dt)
+            dv = _knot_correction(robot, qp, qs[i], q_next, v, held, moving, t_next,
+                                  target.com[i + 1], h_target, dt, settings)
+            if dv is None:
+                return _failed(schedule, qs, vs, i)
+            v = v + dv
+        q_next = pin.integrate(model, qs[i], v * dt)
+        vs[i + 1], qs[i + 1] = v, q_next
+        pin.framesForwardKinematics(model, data, q_next)
+        for c in held:
+            err = _frame_error(model, data, robot.end_effectors[c.end_effector].frame_id,
+                               c.placement)
+            contact_error = max(contact_error, float(np.max(np.abs(err))))
+        for name, path in moving.items():
+            if abs(t_next - path.t_end) < 1e-9:
+                err = _frame_error(model, data, robot.end_effectors[name].frame_id, path.end)
+                touchdown_error = max(touchdown_error, float(np.max(np.abs(err))))
+    coms, lin, ang = _centroidal_of(robot, qs, vs)
+    violation = float(max(np.max(qs[:, 7:] - robot.q_upper[7:]),
+                          np.max(robot.q_lower[7:] - qs[:, 7:]), 0.0))
+    return WholeBodyTrajectory(schedule.times, qs, vs, coms, lin, ang, contact_error,
+                               touchdown_error, violation)
+
+
+def _knot_correction(robot: RobotModel, qp: _VelocityQP, q_now: FloatArray, q_next: FloatArray,
+                     v: FloatArray, held: list[ContactPhase], moving: Mapping[str, SwingPath],
+                     t_next: float, com_target: FloatArray, h_target: FloatArray, dt: float,
+                     settings: KinematicsSettings) -> FloatArray | None:
+    """Velocity correction ``dv`` from the task errors and Jacobians at the predicted
+    ``q_next`` (errors in position, so ``J dv dt = err``); ``None`` if its QP failed."""
+    model, data = robot.model, robot.data
+    nv = robot.nv
+    pin.computeJointJacobians(model, data, q_next)
+    pin.updateFramePlacements(model, data)
+    Ag = np.asarray(pin.computeCentroidalMap(model, data, q_next)) / robot.mass
+    com = pin.centerOfMass(model, data, q_next, False)
+    J_com = pin.jacobianCenterOfMass(model, data, q_next, False)
+    H = settings.w_velocity * np.eye(nv)
+    g = settings.w_velocity * v
+    A_rows, b_rows = [], []
+    for c in held:
+        fid = robot.end_effectors[c.end_effector].frame_id
+        A_rows.append(_local_jacobian(model, data, fid) * dt)
+        b_rows.append(settings.contact_gain * _frame_error(model, data, fid, c.placement))
+    for name, path in moving.items():
+        fid = robot.end_effectors[name].frame_id
+        J = _local_jacobian(model, data, fid) * dt
+        err = _frame_error(model, data, fid, path.at(t_next))
+        H += settings.w_swing * J.T @ J
+        g -= settings.w_swing * J.T @ err
+    J = J_com * dt
+    H += settings.w_com * J.T @ J
+    g -= settings.w_com * J.T @ (com_target - com)
+    # momentum of the new velocity: Ag (v + dv) = h
+    H += settings.w_momentum * Ag.T @ Ag
+    g -= settings.w_momentum * Ag.T @ (h_target - Ag @ v)
+    # posture: joints drift back to the reference at posture_gain [1/s]
+    joints = slice(6, nv)
+    posture_rate = settings.posture_gain * (robot.q_reference[7:] - q_now[7:])
+    H[joints, joints] += settings.w_posture * np.eye(nv - 6)
+    g[joints] -= settings.w_posture * (posture_rate - v[6:])
+    dv_lower = np.full(nv, -_BIG)
+    dv_upper = np.full(nv, _BIG)
+    dv_lower[6:] = (robot.q_lower[7:] - q_now[7:]) / dt - v[6:]
+    dv_upper[6:] = (robot.q_upper[7:] - q_now[7:]) / dt - v[6:]
+    A = np.vstack(A_rows) if A_rows else np.zeros((0, nv))
+    b = np.concatenate(b_rows) if b_rows else np.zeros(0)
+    dv, ok = qp.solve(H, g, A, b, dv_lower, dv_upper)
+    return dv if ok else None
+
+
+def _failed(schedule: ContactSchedule, qs: FloatArray, vs: FloatArray,
+            knot: int) -> WholeBodyTrajectory:
+    """Trajectory of a tracking whose knot QP failed: the reached knots repeated, errors inf."""
+    qs[knot + 1:] = qs[knot]
+    vs[knot + 1:] = 0.0
+    nan3 = np.full((len(qs), 3), np.nan)
+    return WholeBodyTrajectory(schedule.times, qs, vs, nan3, nan3.copy(), nan3.copy(),
+                               np.inf, np.inf, np.inf)
+
+
+def _centroidal_of(robot: RobotModel, qs: FloatArray,
+                   vs: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """CoM and centroidal momenta of each knot's ``(q, v)``."""
+    model, data = robot.model, robot.data
+    coms = np.empty((len(qs), 3))
+    h = np.empty((len(qs), 6))
+    for i, (q, v) in enumerate(zip(qs, vs, strict=True)):
+        pin.computeCentroidalMomentum(model, data, q, v)
+        coms[i] = data.com[0]
+        h[i] = data.hg.vector
+    return coms, h[:, :3], h[:, 3:]
+
+
+def free_end_effector_targets(robot: RobotModel, stance: ContactPhase,
+                              free: list[str]) -> dict[str, pin.SE3]:
+    """Reference placements of free end-effectors relative to a standing sole.
+
+    They are the placements of the reference posture expressed in the stance foot's
+    gravity-aligned heading frame; a free foot is lifted by the robot's swing clearance.
+    """
+    q_ref = robot.q_reference
+    stance_ref = yaw_frame(robot.frame_placement(q_ref, stance.end_effector))
+    stance_now = yaw_frame(stance.placement)
+    targets: dict[str, pin.SE3] = {}
+    for name in free:
+        ref = robot.frame_placement(q_ref, name)
+        placement = stance_now * stance_ref.actInv(ref)
+        if name.endswith("foot"):
+            placement.translation = placement.translation + np.array(
+                [0.0, 0.0, robot.config.swing_clearance])
+        targets[name] = placement
+    return targets
+
+
+def reference_configuration_on(robot: RobotModel, stance: ContactPhase) -> FloatArray:
+    """Reference posture with its base moved so the stance sole's heading frame matches."""
+    q = robot.q_reference.copy()
+    foot_ref = yaw_frame(robot.frame_placement(q, stance.end_effector))
+    base_ref = pin.XYZQUATToSE3(q[:7])
+    base_new = yaw_frame(stance.placement) * foot_ref.actInv(base_ref)
+    q[:7] = pin.SE3ToXYZQUAT(base_new)
+    return q
+
+
+__all__ = [
+    "InitialState",
+    "KinematicsSettings",
+    "SwingPath",
+    "WholeBodyTrajectory",
+    "fit_initial_state",
+    "free_end_effector_targets",
+    "reference_configuration_on",
+    "track_centroidal",
+]
