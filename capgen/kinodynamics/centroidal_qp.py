@@ -92,6 +92,9 @@ class QPWorkspace:
         solver.settings.eps_rel = 1e-9
         solver.settings.max_iter = 500
         solver.settings.verbose = False
+        # The condensed KKT variant converged in ~25 iterations on palm problems where the
+        # plain sparse LDLT stalled at the iteration limit.
+        solver.settings.kkt_solver = piqp.KKTSolver.sparse_ldlt_cond
         lower = np.where(qp.lower <= -1e19, -np.inf, qp.lower)
         upper = np.where(qp.upper >= 1e19, np.inf, qp.upper)
         solver.setup(qp.H, qp.g, qp.A, qp.b, qp.C, lower, upper)

@@ -28,6 +28,7 @@ from capgen.kinodynamics.whole_body import (
     WholeBodyTrajectory,
     fit_initial_state,
     free_end_effector_targets,
+    kinematic_chain,
     reference_configuration_on,
     track_centroidal,
 )
@@ -159,7 +160,10 @@ class KinoDynamicOptimizer:
         if (init.com_error > s.tol_initial_com or init.contact_error > s.tol_initial_contact
                 or init.momentum_error > s.tol_initial_momentum):
             return KinoDynamicResult(False, "initial_state_unreachable", 0, residuals, timings)
-        swings = self._swing_paths(schedule, init.q)
+        swings = self._swing_paths(schedule, init, state)
+        if swings is None:
+            residuals["touchdown_error"] = np.inf
+            return KinoDynamicResult(False, "kinematics_unreachable", 0, residuals, timings)
         limits = robot.config.limits
         reference: CentroidalReference | None = None
         dyn: CentroidalSolution | None = None
@@ -227,16 +231,29 @@ class KinoDynamicOptimizer:
                 and residuals["consensus_linear"] <= s.tol_consensus_linear
                 and residuals["consensus_angular"] <= s.tol_consensus_angular)
 
-    def _swing_paths(self, schedule: ContactSchedule, q0: FloatArray) -> dict[str, SwingPath]:
-        """Paths of the end-effectors that make contact after ``t = 0``."""
+    def _swing_paths(self, schedule: ContactSchedule, init: InitialState,
+                     state: CentroidalState) -> dict[str, SwingPath] | None:
+        """Paths of the end-effectors that make contact after ``t = 0``, or ``None`` when a
+        contact pose cannot be reached even statically (then no motion can reach it)."""
         paths: dict[str, SwingPath] = {}
+        robot = self.robot
         for c in schedule.contacts:
-            if c.t_start > 1e-9:
-                start = self.robot.frame_placement(q0, c.end_effector)
-                clearance = (self.robot.config.swing_clearance
-                             if c.end_effector.endswith("foot") else 0.0)
-                paths[c.end_effector] = SwingPath(c.end_effector, start, c.placement,
-                                                  c.t_start, clearance)
+            if c.t_start <= 1e-9:
+                continue
+            held = {h.end_effector: h.placement for h in schedule.contacts
+                    if h.is_active(c.t_start)}
+            static = fit_initial_state(robot, held, {}, state, init.q, self.settings.kinematics,
+                                       com_weight=1e-2)
+            if static.contact_error > self.settings.tol_touchdown:
+                return None
+            is_foot = c.end_effector.endswith("foot")
+            # Feet follow their Cartesian path alone; arms also follow the joint-space path to
+            # the static solution (their Cartesian path to a wall crosses joint limits).
+            chain_v, chain_q = ((), ()) if is_foot else kinematic_chain(robot, c.end_effector)
+            clearance = robot.config.swing_clearance if is_foot else 0.0
+            paths[c.end_effector] = SwingPath(
+                c.end_effector, robot.frame_placement(init.q, c.end_effector), c.placement,
+                c.t_start, clearance, init.q, static.q, chain_v, chain_q)
         return paths
 
     @staticmethod

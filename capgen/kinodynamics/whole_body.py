@@ -39,6 +39,7 @@ class KinematicsSettings:
         w_free: Weight of free end-effectors' reference placement in the initial fit.
         w_posture: Weight of the reference posture (joints) [1/rad^2].
         w_swing: Weight of the swing end-effector's path while tracking.
+        w_chain: Weight of the swing chain's joint-space path [1/rad^2].
         w_momentum: Weight of the centroidal momentum tracking (mass-normalised).
         w_velocity: Regularisation of joint velocities while tracking [1/(rad/s)^2].
         contact_gain: Fraction of a contact's drift corrected per knot [-].
@@ -53,6 +54,7 @@ class KinematicsSettings:
     w_free: float = 1.0
     w_posture: float = 1e-2
     w_swing: float = 1e4
+    w_chain: float = 1e2
     w_momentum: float = 1e2
     w_velocity: float = 1e-3
     contact_gain: float = 1.0
@@ -122,6 +124,7 @@ def fit_initial_state(
     state: CentroidalState,
     q_guess: FloatArray,
     settings: KinematicsSettings,
+    com_weight: float | None = None,
 ) -> InitialState:
     """Initial ``(q0, v0)`` matching contacts, CoM and momenta (see the module docstring).
 
@@ -132,10 +135,13 @@ def fit_initial_state(
         state: ``r0`` [m], ``l0`` [kg m/s], ``k0`` [kg m^2/s].
         q_guess: Starting configuration (e.g. the reference posture moved onto the stance).
         settings: Weights and iteration limits.
+        com_weight: Weight of the CoM target instead of ``settings.w_com`` (a small one lets
+            the CoM go where the contacts need it).
     """
     model, data = robot.model, robot.data
     q = q_guess.copy()
     ee = robot.end_effectors
+    qp = _IK_QPS.setdefault(robot.nv, _VelocityQP(robot.nv))
     for _ in range(settings.ik_max_iterations):
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
@@ -144,7 +150,7 @@ def fit_initial_state(
         rows, errs, weights = [], [], []
         for name, target in held.items():
             fid = ee[name].frame_id
-            rows.append(pin.Jlog6(data.oMf[fid].actInv(target)) @ _local_jacobian(model, data, fid))
+            rows.append(pin.Jlog6(target.actInv(data.oMf[fid])) @ _local_jacobian(model, data, fid))
             errs.append(-_frame_error(model, data, fid, target))
             weights.append(np.full(6, settings.w_contact))
         for name, target in free_targets.items():
@@ -154,7 +160,7 @@ def fit_initial_state(
             weights.append(np.full(6, settings.w_free))
         rows.append(J_com)
         errs.append(com - state.com)
-        weights.append(np.full(3, settings.w_com))
+        weights.append(np.full(3, settings.w_com if com_weight is None else com_weight))
         J_post = np.zeros((robot.nv - 6, robot.nv))
         J_post[:, 6:] = np.eye(robot.nv - 6)
         rows.append(J_post)
@@ -164,7 +170,16 @@ def fit_initial_state(
         e = np.concatenate(errs)
         w = np.concatenate(weights)
         JW = J.T * w
-        dq = -np.linalg.solve(JW @ J + settings.ik_damping * np.eye(robot.nv), JW @ e)
+        # Gauss-Newton step as a box QP: joint limits bind inside the step instead of a
+        # clip after it (a clipped step stalled G1 with an ankle at its roll limit).
+        dq_lower = np.full(robot.nv, -_BIG)
+        dq_upper = np.full(robot.nv, _BIG)
+        dq_lower[6:] = robot.q_lower[7:] - q[7:]
+        dq_upper[6:] = robot.q_upper[7:] - q[7:]
+        dq, ok = qp.solve(JW @ J + settings.ik_damping * np.eye(robot.nv), JW @ e,
+                          np.zeros((0, robot.nv)), np.zeros(0), dq_lower, dq_upper)
+        if not ok:
+            break
         q = pin.integrate(model, q, dq)
         q[7:] = np.clip(q[7:], robot.q_lower[7:], robot.q_upper[7:])
         if np.max(np.abs(dq)) < 1e-6:
@@ -198,13 +213,39 @@ def _minimum_norm_velocity(robot: RobotModel, q: FloatArray, held: list[str],
 
 @dataclass(frozen=True)
 class SwingPath:
-    """Path of a free end-effector from its start placement to a contact made at ``t_end``."""
+    """Path of a free end-effector from its start placement to a contact made at ``t_end``.
+
+    Besides the Cartesian path, the joints that carry the end-effector (its kinematic chain)
+    follow a joint-space path from ``q_start`` to ``q_end``, a static whole-body solution with
+    the end-effector on its contact pose: a Cartesian path alone drove arms into their limits
+    on the way to a wall.
+
+    Attributes:
+        name: End-effector role.
+        start, end: Placements at ``t = 0`` and at touch-down.
+        t_end: Touch-down time [s].
+        clearance: Peak lift along world Z [m] (feet).
+        q_start, q_end: Configurations at ``t = 0`` and a static one at touch-down.
+        chain_v: Velocity indices of the chain's joints (floating base excluded).
+        chain_q: Matching configuration indices.
+    """
 
     name: str
     start: pin.SE3
     end: pin.SE3
     t_end: float
     clearance: float
+    q_start: FloatArray
+    q_end: FloatArray
+    chain_v: tuple[int, ...]
+    chain_q: tuple[int, ...]
+
+    def chain_at(self, t: float) -> FloatArray:
+        """Joint positions of the chain at time ``t`` [rad]: smooth-step interpolation."""
+        tau = min(max(t / self.t_end, 0.0), 1.0) if self.t_end > 0 else 1.0
+        s = tau * tau * (3.0 - 2.0 * tau)
+        idx = list(self.chain_q)
+        return np.asarray((1 - s) * self.q_start[idx] + s * self.q_end[idx])
 
     def at(self, t: float) -> pin.SE3:
         """Placement at time ``t`` [s]: smooth-step in position and rotation, lifted by a
@@ -219,7 +260,8 @@ class SwingPath:
 
 
 class _VelocityQP:
-    """Persistent ProxSuite dense QPs for the per-knot velocity problem, one per n_eq."""
+    """Persistent ProxSuite dense QPs (one per number of equality rows) for the per-knot
+    velocity problem, updated in place and warm-started from their previous solution."""
 
     def __init__(self, nv: int) -> None:
         self.nv = nv
@@ -227,11 +269,15 @@ class _VelocityQP:
 
     def solve(self, H: FloatArray, g: FloatArray, A: FloatArray, b: FloatArray,
               v_lower: FloatArray, v_upper: FloatArray) -> tuple[FloatArray, bool]:
+        """Minimise ``1/2 v'Hv + g'v`` with ``A v = b`` and ``v_lower <= v <= v_upper``."""
         n_eq = A.shape[0]
         qp = self._qps.get(n_eq)
         if qp is None:
             qp = proxsuite.proxqp.dense.QP(self.nv, n_eq, 0, True)
-            qp.settings.eps_abs = 1e-9
+            # Gradients scale with the swing weight (1e4): an absolute 1e-9 was out of reach
+            # within the iteration limit; 1e-6 is still a sub-micrometre step.
+            qp.settings.eps_abs = 1e-6
+            qp.settings.eps_rel = 1e-10
             qp.settings.max_iter = 300
             qp.settings.verbose = False
             # Box bounds must be keywords: passed positionally they are silently ignored.
@@ -247,6 +293,7 @@ class _VelocityQP:
 
 
 _VELOCITY_QPS: dict[int, _VelocityQP] = {}
+_IK_QPS: dict[int, _VelocityQP] = {}
 
 
 def track_centroidal(
@@ -299,7 +346,7 @@ def track_centroidal(
             if abs(t_next - path.t_end) < 1e-9:
                 err = _frame_error(model, data, robot.end_effectors[name].frame_id, path.end)
                 touchdown_error = max(touchdown_error, float(np.max(np.abs(err))))
-    coms, lin, ang = _centroidal_of(robot, qs, vs)
+    coms, lin, ang = _centroidal_of(robot, qs, vs, dt)
     violation = float(max(np.max(qs[:, 7:] - robot.q_upper[7:]),
                           np.max(robot.q_lower[7:] - qs[:, 7:]), 0.0))
     return WholeBodyTrajectory(schedule.times, qs, vs, coms, lin, ang, contact_error,
@@ -314,9 +361,10 @@ def _knot_correction(robot: RobotModel, qp: _VelocityQP, q_now: FloatArray, q_ne
     ``q_next`` (errors in position, so ``J dv dt = err``); ``None`` if its QP failed."""
     model, data = robot.model, robot.data
     nv = robot.nv
+    q_mid = pin.integrate(model, q_now, v * dt / 2)
+    Ag = np.asarray(pin.computeCentroidalMap(model, data, q_mid)) / robot.mass
     pin.computeJointJacobians(model, data, q_next)
     pin.updateFramePlacements(model, data)
-    Ag = np.asarray(pin.computeCentroidalMap(model, data, q_next)) / robot.mass
     com = pin.centerOfMass(model, data, q_next, False)
     J_com = pin.jacobianCenterOfMass(model, data, q_next, False)
     H = settings.w_velocity * np.eye(nv)
@@ -332,6 +380,11 @@ def _knot_correction(robot: RobotModel, qp: _VelocityQP, q_now: FloatArray, q_ne
         err = _frame_error(model, data, fid, path.at(t_next))
         H += settings.w_swing * J.T @ J
         g -= settings.w_swing * J.T @ err
+        # chain joints along their joint-space path: dt (v + dv) = q_path - q_now
+        if path.chain_v:
+            iv, iq = list(path.chain_v), list(path.chain_q)
+            H[iv, iv] += settings.w_chain * dt * dt
+            g[iv] -= settings.w_chain * dt * (path.chain_at(t_next) - q_now[iq] - dt * v[iv])
     J = J_com * dt
     H += settings.w_com * J.T @ J
     g -= settings.w_com * J.T @ (com_target - com)
@@ -363,17 +416,28 @@ def _failed(schedule: ContactSchedule, qs: FloatArray, vs: FloatArray,
                                np.inf, np.inf, np.inf)
 
 
-def _centroidal_of(robot: RobotModel, qs: FloatArray,
-                   vs: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """CoM and centroidal momenta of each knot's ``(q, v)``."""
+def _centroidal_of(robot: RobotModel, qs: FloatArray, vs: FloatArray,
+                   dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """CoM and centroidal momenta of a knot trajectory, discretised as the dynamics is.
+
+    The dynamics integrates ``r_{i+1} = r_i + dt l_{i+1} / m``, so the kinematic linear
+    momentum is ``m (c_{i+1} - c_i) / dt``; the angular momentum of ``v_{i+1}`` is taken at the
+    interval's midpoint configuration. Knot 0 uses ``A_g(q_0) v_0``.
+    """
     model, data = robot.model, robot.data
     coms = np.empty((len(qs), 3))
-    h = np.empty((len(qs), 6))
-    for i, (q, v) in enumerate(zip(qs, vs, strict=True)):
-        pin.computeCentroidalMomentum(model, data, q, v)
-        coms[i] = data.com[0]
-        h[i] = data.hg.vector
-    return coms, h[:, :3], h[:, 3:]
+    lin = np.empty((len(qs), 3))
+    ang = np.empty((len(qs), 3))
+    for i, q in enumerate(qs):
+        coms[i] = pin.centerOfMass(model, data, q, False)
+    pin.computeCentroidalMomentum(model, data, qs[0], vs[0])
+    lin[0], ang[0] = data.hg.linear, data.hg.angular
+    lin[1:] = robot.mass * np.diff(coms, axis=0) / dt
+    for i in range(1, len(qs)):
+        q_mid = pin.integrate(model, qs[i - 1], vs[i] * dt / 2)
+        pin.computeCentroidalMomentum(model, data, q_mid, vs[i])
+        ang[i] = data.hg.angular
+    return coms, lin, ang
 
 
 def free_end_effector_targets(robot: RobotModel, stance: ContactPhase,
@@ -407,7 +471,24 @@ def reference_configuration_on(robot: RobotModel, stance: ContactPhase) -> Float
     return q
 
 
+def kinematic_chain(robot: RobotModel, name: str) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Velocity and configuration indices of the joints that move an end-effector and no
+    other one (the arm without the torso, the leg without the base)."""
+    model = robot.model
+
+    def supports(ee: str) -> set[int]:
+        joint = model.frames[robot.end_effectors[ee].frame_id].parentJoint
+        return {int(j) for j in model.supports[joint] if j > 1}
+
+    shared = set().union(*(supports(o) for o in robot.end_effectors if o != name))
+    supports = sorted(supports(name) - shared)
+    chain_v = tuple(int(model.joints[j].idx_v) for j in supports)
+    chain_q = tuple(int(model.joints[j].idx_q) for j in supports)
+    return chain_v, chain_q
+
+
 __all__ = [
+    "kinematic_chain",
     "InitialState",
     "KinematicsSettings",
     "SwingPath",

@@ -13,25 +13,27 @@ end_effectors:
     frame: right_sole_link
     half_length: 0.10
     half_width: 0.065
-  left_palm:                   # Talos has a gripper, no palm: the closed gripper's end face
+  # Talos has a gripper, no palm: the palm contact is the outer side of the closed gripper
+  # (bracing against a wall beside the robot), declared on the gripper frame.
+  left_palm:
     frame: left_palm
     parent: gripper_left_base_link
-    offset_xyz: [0.0, 0.0, -0.10]   # [m] in the parent frame, at the fingertips
-    normal_axis: "+z"          # contact normal points back up the forearm, toward the robot
-    forward_axis: "+x"
-    half_length: 0.03
+    offset_xyz: [0.0, 0.07, -0.10]   # [m] in the parent frame: outer side, at the fingers
+    normal_axis: "-y"          # contact normal points from the wall into the hand
+    forward_axis: "-z"         # X along the fingers
+    half_length: 0.04
     half_width: 0.03
-  right_palm:
+  right_palm:                  # the right gripper frame mirrors the left one (Y outward)
     frame: right_palm
     parent: gripper_right_base_link
-    offset_xyz: [0.0, 0.0, -0.10]
-    normal_axis: "+z"
-    forward_axis: "-x"         # the right gripper frame is the left one turned about Z
-    half_length: 0.03
+    offset_xyz: [0.0, 0.07, -0.10]
+    normal_axis: "-y"
+    forward_axis: "-z"
+    half_length: 0.04
     half_width: 0.03
 limits:
   angular_momentum_max: [5.0, 5.0, 3.0]   # [kg m^2/s] per world axis
-  com_lower_in_foot: [-0.30, -0.30, 0.60] # [m] CoM box in a standing sole's heading frame
-  com_upper_in_foot: [0.30, 0.30, 1.00]
+  com_lower_in_foot: [-0.30, -0.30, 0.70] # [m] CoM box in a standing sole's heading frame
+  com_upper_in_foot: [0.30, 0.30, 0.90]  # the knee stays bent below 0.90 m
   position_margin: 0.0                    # [rad] kept inside URDF joint limits
   torque_scale: 1.0                       # [-] fraction of URDF effort limits allowed

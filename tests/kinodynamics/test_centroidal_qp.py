@@ -1,0 +1,104 @@
+"""Centroidal SQP: matrices with known answers, and solutions checked independently."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from capgen.geometry import rotation_from_rpy
+from capgen.kinodynamics.centroidal_problem import (
+    GRAVITY,
+    CentroidalSettings,
+    VariableLayout,
+    build_centroidal_qp,
+)
+from capgen.kinodynamics.centroidal_qp import QP_BACKENDS, QPWorkspace, solve_centroidal
+from capgen.kinodynamics.centroidal_state import CentroidalState
+from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
+
+MASS = 90.0
+K_MAX = np.array([5.0, 5.0, 3.0])
+COM_LOW = np.array([-0.3, -0.3, 0.6])
+COM_HIGH = np.array([0.3, 0.3, 1.0])
+
+
+def _one_foot(pose: tuple[float, ...] = (0, 0, 0, 0, 0, 0)) -> ContactSchedule:
+    return ContactSchedule((ContactPhase("left_foot", pose, 0.0, math.inf, 0.1, 0.065),), 1.5,
+                           0.1)
+
+
+def _solve(schedule: ContactSchedule, com: list[float], lin: list[float],
+           backend: str = "piqp"):
+    state = CentroidalState(np.array(com), np.array(lin), np.zeros(3))
+    return solve_centroidal(schedule, MASS, state, K_MAX, COM_LOW, COM_HIGH,
+                            CentroidalSettings(), QPWorkspace(backend))
+
+
+def test_static_standing_satisfies_the_built_dynamics_rows() -> None:
+    """Known answer: CoM still above the sole, each corner carrying m g / 4 straight up."""
+    schedule = _one_foot()
+    qp = build_centroidal_qp(schedule, MASS, np.array([0, 0, 0.9]), np.zeros(3), np.zeros(3),
+                             K_MAX, COM_LOW, COM_HIGH, CentroidalSettings())
+    lay: VariableLayout = qp.layout
+    z = np.zeros(lay.n)
+    for i in range(lay.n_knots):
+        z[lay.com(i): lay.com(i) + 3] = [0, 0, 0.9]
+    for b in range(len(lay.blocks)):
+        z[lay.force(b): lay.force(b) + 12] = np.tile(-GRAVITY / 4, 4)
+    assert np.allclose(qp.A @ z, qp.b, atol=1e-12)
+    cz = qp.C @ z
+    assert np.all(cz >= qp.lower - 1e-12) and np.all(cz <= qp.upper + 1e-12)
+
+
+def test_standing_still_is_at_rest() -> None:
+    sol = _solve(_one_foot(), [0, 0, 0.88], [0, 0, 0])
+    assert sol.found and sol.at_rest
+    assert np.allclose(sol.trajectory.com, [0, 0, 0.88], atol=1e-4)
+
+
+@pytest.mark.parametrize("backend", QP_BACKENDS)
+def test_push_far_past_the_capture_point_cannot_stop(backend: str) -> None:
+    # capture point 0.8 / omega = 0.24 m ahead of a sole 0.1 m long: far outside
+    sol = _solve(_one_foot(), [0, 0, 0.88], [0.8 * MASS, 0, 0], backend)
+    assert not sol.at_rest
+
+
+@pytest.mark.parametrize("backend", QP_BACKENDS)
+def test_solution_obeys_exact_dynamics_and_friction(backend: str) -> None:
+    """Recompute the bilinear centroidal dynamics and the friction cones from scratch."""
+    pose = (0.1, -0.2, 0.05, math.radians(10), math.radians(-15), 0.3)
+    schedule = _one_foot(pose)
+    com = [0.1, -0.2, 0.93]
+    sol = _solve(schedule, com, [0.2 * MASS, -0.1 * MASS, 0.0], backend)
+    assert sol.found and sol.at_rest
+    traj = sol.trajectory
+    dt = traj.dt
+    f = traj.forces[:, 0]  # (N+1, 4, 3)
+    corners = schedule.contacts[0].corners_in_world()
+    r, lin, ang = traj.com, traj.linear_momentum, traj.angular_momentum
+    weight = MASS * GRAVITY
+    for i in range(len(traj.times) - 1):
+        total = f[i].sum(axis=0)
+        torque = sum(np.cross(corners[c] - r[i], f[i, c]) for c in range(4))
+        assert np.allclose(lin[i + 1], lin[i] + dt * (weight + total), atol=1e-4)
+        assert np.allclose(r[i + 1], r[i] + dt * lin[i + 1] / MASS, atol=1e-6)
+        assert np.allclose(ang[i + 1], ang[i] + dt * torque, atol=5e-3 * MASS * dt)
+    # friction: tangential force within mu of the normal force, in the contact frame
+    rot = rotation_from_rpy(*pose[3:])
+    local = f @ rot  # (N+1, 4, 3) in the contact frame
+    normal = local[..., 2]
+    tangential = np.linalg.norm(local[..., :2], axis=-1)
+    assert np.all(normal >= -1e-6)
+    assert np.all(tangential <= 0.5 * normal + 1e-5)
+    # rest at the end: momenta and their rates vanish
+    assert np.allclose(lin[-1], 0, atol=0.1) and np.allclose(ang[-1], 0, atol=0.1)
+    assert np.allclose(f[-1].sum(axis=0), -weight, atol=0.1 * MASS)
+
+
+def test_backends_agree_on_a_capturable_push() -> None:
+    a = _solve(_one_foot(), [0, 0, 0.88], [0.3 * MASS, 0.1 * MASS, 0], "piqp")
+    b = _solve(_one_foot(), [0, 0, 0.88], [0.3 * MASS, 0.1 * MASS, 0], "proxsuite")
+    assert a.at_rest and b.at_rest
+    assert np.allclose(a.trajectory.com, b.trajectory.com, atol=2e-3)
