@@ -86,22 +86,36 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def capture_schedule(problem: CaptureProblem, robot: RobotModel, settings: CaptureSettings,
-                     touchdown_s: float | None) -> ContactSchedule:
+def capture_schedule(
+    problem: CaptureProblem, robot: RobotModel, settings: CaptureSettings, touchdown_s: float | None
+) -> ContactSchedule:
     """Contact schedule of a (canonical or not) capture problem and touch-down time."""
     stance_name = f"{problem.stance_foot}_foot"
     ee = robot.config.end_effectors
-    stance = ContactPhase(stance_name, tuple(problem.stance_foot_pose), 0.0, np.inf,
-                          ee[stance_name].half_length, ee[stance_name].half_width)
+    stance = ContactPhase(
+        stance_name,
+        tuple(problem.stance_foot_pose),
+        0.0,
+        np.inf,
+        ee[stance_name].half_length,
+        ee[stance_name].half_width,
+    )
     capture_ee = capture_end_effector(problem.motion, problem.stance_foot)
     if capture_ee is None or problem.capture_pose is None:
         return ContactSchedule((stance,), settings.zero_step_horizon, settings.dt)
     if touchdown_s is None:
         raise ProblemError("touchdown_s", "a one-step schedule needs a touch-down time")
-    capture = ContactPhase(capture_ee, tuple(problem.capture_pose), touchdown_s, np.inf,
-                           ee[capture_ee].half_length, ee[capture_ee].half_width)
-    return ContactSchedule((stance, capture), touchdown_s + settings.post_touchdown_horizon,
-                           settings.dt)
+    capture = ContactPhase(
+        capture_ee,
+        tuple(problem.capture_pose),
+        touchdown_s,
+        np.inf,
+        ee[capture_ee].half_length,
+        ee[capture_ee].half_width,
+    )
+    return ContactSchedule(
+        (stance, capture), touchdown_s + settings.post_touchdown_horizon, settings.dt
+    )
 
 
 class CaptureLabeler:
@@ -112,8 +126,9 @@ class CaptureLabeler:
         self.settings = settings or CaptureSettings()
         self.optimizer = KinoDynamicOptimizer(robot, self.settings.optimizer)
 
-    def label(self, problem: CaptureProblem | Mapping[str, Any],
-              keep_trajectories: bool = False) -> CaptureResult:
+    def label(
+        self, problem: CaptureProblem | Mapping[str, Any], keep_trajectories: bool = False
+    ) -> CaptureResult:
         """Label one problem; bad input gives ``captured=None`` and a reason naming the field.
 
         Right-stance problems are mirrored to left stance first (see
@@ -121,16 +136,22 @@ class CaptureLabeler:
         """
         t0 = time.perf_counter()
         try:
-            parsed = (problem if isinstance(problem, CaptureProblem)
-                      else CaptureProblem.from_dict(problem))
+            parsed = (
+                problem
+                if isinstance(problem, CaptureProblem)
+                else CaptureProblem.from_dict(problem)
+            )
         except ProblemError as e:
             return CaptureResult(None, f"invalid:{e}", solve_ms=_ms(t0))
         canonical = parsed.canonical()
-        state = CentroidalState(np.array(canonical.com_position),
-                                np.array(canonical.linear_momentum),
-                                np.array(canonical.angular_momentum))
+        state = CentroidalState(
+            np.array(canonical.com_position),
+            np.array(canonical.linear_momentum),
+            np.array(canonical.angular_momentum),
+        )
         touchdowns: tuple[float | None, ...] = (
-            self.settings.touchdown_times if canonical.motion.is_one_step else (None,))
+            self.settings.touchdown_times if canonical.motion.is_one_step else (None,)
+        )
         attempts: list[tuple[float | None, str]] = []
         best: tuple[float | None, KinoDynamicResult] | None = None
         for touchdown in touchdowns:
@@ -161,8 +182,7 @@ class CaptureLabeler:
         t0 = time.perf_counter()
         try:
             return self.label(problem)
-        except (CapgenError, ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) \
-                as e:
+        except (CapgenError, ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) as e:
             return CaptureResult(None, f"error:{type(e).__name__}", solve_ms=_ms(t0))
 
 
@@ -175,5 +195,10 @@ def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
-__all__ = ["CaptureLabeler", "CaptureMotion", "CaptureResult", "CaptureSettings",
-           "capture_schedule"]
+__all__ = [
+    "CaptureLabeler",
+    "CaptureMotion",
+    "CaptureResult",
+    "CaptureSettings",
+    "capture_schedule",
+]

@@ -96,7 +96,8 @@ class CaptureProblem:
             raise ProblemError(
                 "com_position",
                 f"is {np.linalg.norm(offset):.2f} m from the standing sole; at most "
-                f"{MAX_COM_DISTANCE} m")
+                f"{MAX_COM_DISTANCE} m",
+            )
         for name in ("linear_momentum", "angular_momentum"):
             if np.linalg.norm(getattr(self, name)) > MAX_MOMENTUM:
                 raise ProblemError(name, f"magnitude above {MAX_MOMENTUM:g}: check the units")
@@ -107,13 +108,26 @@ class CaptureProblem:
         offending field."""
         if not isinstance(raw, Mapping):
             raise ProblemError("problem", f"expected a JSON object, got {type(raw).__name__}")
-        known = {"motion", "stance_foot", "stance_foot_pose", "com_position", "linear_momentum",
-                 "angular_momentum", "capture_pose", "id"}
+        known = {
+            "motion",
+            "stance_foot",
+            "stance_foot_pose",
+            "com_position",
+            "linear_momentum",
+            "angular_momentum",
+            "capture_pose",
+            "id",
+        }
         unknown = sorted(set(raw) - known)
         if unknown:
             raise ProblemError(unknown[0], f"unknown field; valid fields are {sorted(known)}")
-        for required in ("motion", "stance_foot", "stance_foot_pose", "com_position",
-                         "linear_momentum"):
+        for required in (
+            "motion",
+            "stance_foot",
+            "stance_foot_pose",
+            "com_position",
+            "linear_momentum",
+        ):
             if required not in raw:
                 raise ProblemError(required, "is required")
         try:
@@ -127,8 +141,9 @@ class CaptureProblem:
             stance_foot_pose=_vector(raw["stance_foot_pose"], "stance_foot_pose", 6),
             com_position=_vector(raw["com_position"], "com_position", 3),
             linear_momentum=_vector(raw["linear_momentum"], "linear_momentum", 3),
-            angular_momentum=_vector(raw.get("angular_momentum", (0.0, 0.0, 0.0)),
-                                     "angular_momentum", 3),
+            angular_momentum=_vector(
+                raw.get("angular_momentum", (0.0, 0.0, 0.0)), "angular_momentum", 3
+            ),
             capture_pose=None if capture is None else _vector(capture, "capture_pose", 6),
         )
 
@@ -155,7 +170,8 @@ class CaptureProblem:
             com_position=tuple(mirror_point(self.com_position)),
             linear_momentum=tuple(mirror_point(self.linear_momentum)),
             angular_momentum=tuple(mirror_axial(self.angular_momentum)),
-            capture_pose=None if self.capture_pose is None
+            capture_pose=None
+            if self.capture_pose is None
             else tuple(mirror_pose(self.capture_pose)),
         )
 

@@ -21,9 +21,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 
-from capgen.geometry import FloatArray, skew, yaw_frame
+from capgen.geometry import FloatArray, yaw_frame
 from capgen.kinodynamics.contacts import ContactSchedule
 from capgen.kinodynamics.friction import inscribed_pyramid_faces
 
@@ -172,39 +173,310 @@ def corner_positions(schedule: ContactSchedule) -> FloatArray:
     return np.stack([c.corners_in_world() for c in schedule.contacts])
 
 
-class _Rows:
-    """Accumulates sparse rows as COO triplets with their bounds."""
+def _skew_batch(v: FloatArray) -> FloatArray:
+    """``[v]_x`` for a stack of vectors (..., 3) -> (..., 3, 3)."""
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+class _Triplets:
+    """COO triplets of a sparse matrix, appended in vectorised chunks."""
 
     def __init__(self) -> None:
-        self.rows: list[FloatArray] = []
-        self.cols: list[FloatArray] = []
+        self.rows: list[npt.NDArray[np.int64]] = []
+        self.cols: list[npt.NDArray[np.int64]] = []
         self.vals: list[FloatArray] = []
-        self.lower: list[FloatArray] = []
-        self.upper: list[FloatArray] = []
-        self.count = 0
 
-    def add(self, block: FloatArray, cols: FloatArray | range, lower: FloatArray,
-            upper: FloatArray) -> None:
-        """Append ``lower <= block @ z[cols] <= upper``."""
-        block = np.atleast_2d(block)
-        r, c = np.nonzero(block)
-        self.rows.append(r + self.count)
-        self.cols.append(np.asarray(cols)[c])
-        self.vals.append(block[r, c])
-        self.lower.append(np.broadcast_to(lower, block.shape[0]))
-        self.upper.append(np.broadcast_to(upper, block.shape[0]))
-        self.count += block.shape[0]
+    def add(self, rows: npt.ArrayLike, cols: npt.ArrayLike, vals: npt.ArrayLike) -> None:
+        """Append entries ``(rows, cols, vals)``, broadcast against each other."""
+        r, c = np.broadcast_arrays(np.asarray(rows), np.asarray(cols))
+        self.rows.append(r.ravel())
+        self.cols.append(c.ravel())
+        self.vals.append(np.broadcast_to(np.asarray(vals, dtype=float), r.shape).ravel())
 
-    def matrix(self, n: int) -> tuple[sp.csc_matrix, FloatArray, FloatArray]:
-        m = sp.csc_matrix(
+    def extend(self, other: _Triplets) -> None:
+        self.rows += other.rows
+        self.cols += other.cols
+        self.vals += other.vals
+
+    def csc(self, shape: tuple[int, int]) -> sp.csc_matrix:
+        return sp.csc_matrix(
             (np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
-            shape=(self.count, n),
+            shape=shape,
         )
-        return m, np.concatenate(self.lower), np.concatenate(self.upper)
 
 
-def _span(start: int, size: int) -> range:
-    return range(start, start + size)
+class CentroidalQPBuilder:
+    """Builds the QP of a schedule for any SQP iterate, fast.
+
+    Everything that does not depend on the linearisation point (dynamics of ``r`` and ``l``,
+    friction faces, bounds, most of the cost) is assembled once, vectorised; each
+    :meth:`build` only fills in the torque terms, the trust region and the tracking targets.
+    """
+
+    def __init__(
+        self,
+        schedule: ContactSchedule,
+        mass: float,
+        angular_momentum_max: FloatArray,
+        com_lower_in_foot: FloatArray,
+        com_upper_in_foot: FloatArray,
+        settings: CentroidalSettings,
+    ) -> None:
+        self.schedule = schedule
+        self.mass = mass
+        self.settings = settings
+        lay = self.layout = VariableLayout.of(schedule)
+        self.corners = corner_positions(schedule)
+        K, N, n = lay.n_knots, lay.n_knots - 1, lay.n
+        dt = schedule.dt
+        self.blk_knot = np.array([i for i, _ in lay.blocks], dtype=int)
+        self.blk_contact = np.array([j for _, j in lay.blocks], dtype=int)
+        B = len(lay.blocks)
+        # force variable index [block, corner, axis]
+        self.fidx = (
+            lay.force_offset
+            + 12 * np.arange(B)[:, None, None]
+            + 3 * np.arange(4)[None, :, None]
+            + np.arange(3)[None, None, :]
+        )
+        ax = np.arange(3)
+        knots = range(N)
+        # --- equality rows, constant part
+        eq = _Triplets()
+        eq.add(np.arange(9), np.arange(9), 1.0)
+        base = 9 + 9 * np.arange(N)[:, None]  # (N, 1)
+        for offset, var in ((0, lay.lin), (3, lay.com), (6, lay.ang)):
+            nxt = np.array([var(i + 1) for i in knots])[:, None] + ax
+            now = np.array([var(i) for i in knots])[:, None] + ax
+            eq.add(base + offset + ax, nxt, 1.0)
+            eq.add(base + offset + ax, now, -1.0)
+        eq.add(base + 3 + ax, np.array([lay.lin(i + 1) for i in knots])[:, None] + ax, -dt)
+        dyn = self.blk_knot < N
+        self._dyn_blocks = np.nonzero(dyn)[0]
+        eq.add((9 + 9 * self.blk_knot[dyn])[:, None, None] + ax[None, None, :], self.fidx[dyn], -dt)
+        self._eq_const = eq
+        self.n_eq = 9 + 9 * N
+        b = np.zeros(self.n_eq)
+        b[9:].reshape(N, 9)[:, 0:3] = dt * GRAVITY
+        self._b_const = b
+        # torque entries (pattern) of the k rows (knots 0..N-1) and of the cost (0..N)
+        self._tau_force_rows = (3 * self.blk_knot)[:, None, None, None] + ax[None, None, :, None]
+        self._tau_force_cols = self.fidx[:, :, None, :]
+        self._tau_com_rows = (3 * np.arange(K))[:, None, None] + ax[None, :, None]
+        self._tau_com_cols = (9 * np.arange(K))[:, None, None] + ax[None, None, :]
+        # --- cost, constant part
+        w = settings
+        cost = _Triplets()
+        lin_vars = (9 * np.arange(K))[:, None] + 3 + ax
+        ang_vars = lin_vars + 3
+        cost.add(lin_vars, lin_vars, 2 * w.w_linear_momentum)
+        cost.add(ang_vars, ang_vars, 2 * w.w_angular_momentum)
+        fvars = self.fidx.ravel()
+        cost.add(fvars, fvars, 2 * w.w_force)
+        slack = np.arange(lay.slack_offset, n)
+        cost.add(slack, slack, 1e-6)
+        self._H_const = cost.csc((n, n))
+        sum_f = _Triplets()
+        sum_f.add((3 * self.blk_knot)[:, None, None] + ax[None, None, :], self.fidx, 1.0)
+        S = sum_f.csc((3 * K, n))
+        self._H_const = self._H_const + 2 * w.w_linear_momentum_rate * (S.T @ S)
+        self._g_const = 2 * w.w_linear_momentum_rate * (S.T @ np.tile(GRAVITY, K))
+        self._g_const[slack] += w.terminal_penalty
+        self._com_vars = (9 * np.arange(K))[:, None] + ax
+        self._ang_vars = ang_vars
+        self._S_last = S[3 * N : 3 * N + 3]
+        # --- inequality rows, constant part (friction, bounds) and terminal pattern
+        self._ineq_const, self._lo_const, self._up_const = self._constant_inequalities(
+            np.asarray(angular_momentum_max, float) / mass,
+            np.asarray(com_lower_in_foot, float),
+            np.asarray(com_upper_in_foot, float),
+        )
+
+    def _constant_inequalities(
+        self, k_max: FloatArray, com_lower: FloatArray, com_upper: FloatArray
+    ) -> tuple[_Triplets, list[FloatArray], list[FloatArray]]:
+        lay, settings = self.layout, self.settings
+        N = lay.n_knots - 1
+        ax = np.arange(3)
+        rows = _Triplets()
+        lows: list[FloatArray] = []
+        ups: list[FloatArray] = []
+        count = 0
+        # friction: 4 corners x n_faces rows per block, A f <= 0
+        faces = np.stack(
+            [
+                inscribed_pyramid_faces(c.placement.rotation, settings.mu, settings.n_faces)
+                for c in self.schedule.contacts
+            ]
+        )  # (n_c, F, 3)
+        nf = settings.n_faces
+        B = len(lay.blocks)
+        r = (
+            count
+            + (4 * nf * np.arange(B))[:, None, None, None]
+            + (nf * np.arange(4))[None, :, None, None]
+            + np.arange(nf)[None, None, :, None]
+        )
+        rows.add(r, self.fidx[:, :, None, :], faces[self.blk_contact][:, None, :, :])
+        count += 4 * nf * B
+        lows.append(np.full(4 * nf * B, -_INF))
+        ups.append(np.zeros(4 * nf * B))
+        # |k_i| <= k_max + s_i (knots 1..N), two rows per component
+        knots = np.arange(1, N + 1)
+        ang = (9 * knots + 6)[:, None] + ax
+        s_k = np.array([lay.slack_angular_momentum(int(i)) for i in knots])[:, None]
+        for sign, lo, up in ((1.0, -k_max, _INF), (-1.0, -_INF, k_max)):
+            rr = count + 3 * (knots - 1)[:, None] + ax
+            rows.add(rr, ang, 1.0)
+            rows.add(rr, s_k, sign)
+            count += 3 * N
+            lows.append(np.broadcast_to(lo, (N, 3)).ravel())
+            ups.append(np.broadcast_to(up, (N, 3)).ravel())
+        # CoM box above every active sole, in the sole's heading frame, elastic per knot
+        for i in knots:
+            for j in self.schedule.active_contacts(int(i)):
+                contact = self.schedule.contacts[j]
+                if not contact.end_effector.endswith("foot"):
+                    continue
+                frame = yaw_frame(contact.placement)
+                R_T = frame.rotation.T
+                offset = R_T @ frame.translation
+                com_cols = lay.com(int(i)) + ax
+                for sign, lo, up in (
+                    (1.0, com_lower + offset, _INF),
+                    (-1.0, -_INF, com_upper + offset),
+                ):
+                    rr = count + ax
+                    rows.add(rr[:, None], com_cols[None, :], R_T)
+                    rows.add(rr, lay.slack_com_box(int(i)), sign)
+                    count += 3
+                    lows.append(np.broadcast_to(lo, 3).astype(float))
+                    ups.append(np.broadcast_to(up, 3).astype(float))
+        # terminal: |l_N|, |k_N|, |g + F_N| (dl), and slack positivity; dk rows are dynamic
+        s0 = lay.slack_offset
+        for t, cols in ((0, lay.lin(N) + ax), (1, lay.ang(N) + ax)):
+            for sign, lo, up in ((-1.0, -_INF, 0.0), (1.0, 0.0, _INF)):
+                rr = count + ax
+                rows.add(rr, cols, 1.0)
+                rows.add(rr, s0 + 3 * t + ax, sign)
+                count += 3
+                lows.append(np.full(3, lo))
+                ups.append(np.full(3, up))
+        last = self.blk_knot == N
+        for sign, lo, up in ((-1.0, -_INF, -GRAVITY), (1.0, -GRAVITY, _INF)):
+            rr = count + ax
+            rows.add(rr[None, None, :] + 0 * self.fidx[last], self.fidx[last], 1.0)
+            rows.add(rr, s0 + 6 + ax, sign)
+            count += 3
+            lows.append(np.broadcast_to(lo, 3).astype(float))
+            ups.append(np.broadcast_to(up, 3).astype(float))
+        rows.add(count + np.arange(lay.n_slack), s0 + np.arange(lay.n_slack), 1.0)
+        count += lay.n_slack
+        lows.append(np.zeros(lay.n_slack))
+        ups.append(np.full(lay.n_slack, _INF))
+        self._n_ineq_const = count
+        return rows, lows, ups
+
+    def _torque_map(self, linearization: Linearization | None) -> tuple[_Triplets, FloatArray]:
+        """Sparse rows ``3i + a`` of the linearised ``dk_i / m = Bf f_i + Br r_i + c_i`` for
+        every knot, and ``c`` (3K,)."""
+        K = self.layout.n_knots
+        trip = _Triplets()
+        c = np.zeros((K, 3))
+        if linearization is None:
+            return trip, c.ravel()
+        r_bar = linearization.com
+        levers = self.corners[self.blk_contact] - r_bar[self.blk_knot][:, None, :]  # (B,4,3)
+        trip.add(self._tau_force_rows, self._tau_force_cols, _skew_batch(levers))
+        f_sum = linearization.forces.sum(axis=(1, 2))  # (K, 3)
+        Br = _skew_batch(f_sum)  # (K, 3, 3)
+        trip.add(self._tau_com_rows, self._tau_com_cols, Br)
+        c = -np.einsum("kab,kb->ka", Br, r_bar)
+        return trip, c.ravel()
+
+    def build(
+        self,
+        initial_com: FloatArray,
+        initial_linear_momentum: FloatArray,
+        initial_angular_momentum: FloatArray,
+        linearization: Linearization | None = None,
+        reference: CentroidalReference | None = None,
+    ) -> CentroidalQP:
+        """The QP at one SQP iterate (see :func:`build_centroidal_qp`)."""
+        lay, s, mass = self.layout, self.settings, self.mass
+        K, N, n = lay.n_knots, lay.n_knots - 1, lay.n
+        dt = self.schedule.dt
+        tau, c_tau = self._torque_map(linearization)
+        J_tau = tau.csc((3 * K, n)) if tau.rows else sp.csc_matrix((3 * K, n))
+        # equality rows: constant part plus -dt * (torque map) in the k rows of knots < N
+        eq = _Triplets()
+        eq.extend(self._eq_const)
+        if tau.rows:
+            coo = J_tau.tocoo()
+            keep = coo.row < 3 * N
+            knot, axis = np.divmod(coo.row[keep], 3)
+            eq.add(9 + 9 * knot + 6 + axis, coo.col[keep], -dt * coo.data[keep])
+        A = eq.csc((self.n_eq, n))
+        b = self._b_const.copy()
+        b[:9] = np.concatenate(
+            [
+                initial_com,
+                np.asarray(initial_linear_momentum) / mass,
+                np.asarray(initial_angular_momentum) / mass,
+            ]
+        )
+        b[9:].reshape(N, 9)[:, 6:9] = dt * c_tau.reshape(K, 3)[:N]
+        # cost
+        H = self._H_const + 2 * s.w_angular_momentum_rate * (J_tau.T @ J_tau)
+        g = self._g_const + 2 * s.w_angular_momentum_rate * (J_tau.T @ c_tau)
+        if reference is not None:
+            diag = np.zeros(n)
+            diag[self._com_vars.ravel()] = 2 * s.w_track_com
+            diag[self._ang_vars.ravel()] += 2 * s.w_track_angular_momentum
+            H = H + sp.diags(diag, format="csc")
+            g = g.copy()
+            g[self._com_vars.ravel()] -= 2 * s.w_track_com * reference.com.ravel()
+            g[self._ang_vars.ravel()] -= (
+                2 * s.w_track_angular_momentum * reference.angular_momentum.ravel() / mass
+            )
+        # inequalities: constant rows, terminal dk rows, trust region
+        ineq = _Triplets()
+        ineq.extend(self._ineq_const)
+        lows, ups = list(self._lo_const), list(self._up_const)
+        count = self._n_ineq_const
+        ax = np.arange(3)
+        s_dk = lay.slack_offset + 9 + ax
+        last_rows = J_tau[3 * N : 3 * N + 3].tocoo() if tau.rows else None
+        c_last = c_tau[3 * N : 3 * N + 3]
+        for sign, lo, up in ((-1.0, np.full(3, -_INF), -c_last), (1.0, -c_last, np.full(3, _INF))):
+            if last_rows is not None:
+                ineq.add(count + last_rows.row, last_rows.col, last_rows.data)
+            ineq.add(count + ax, s_dk, sign)
+            count += 3
+            lows.append(lo)
+            ups.append(up)
+        if linearization is not None:
+            com_vars = self._com_vars[1:].ravel()
+            r_bar = linearization.com[1:].ravel()
+            ineq.add(count + np.arange(3 * N), com_vars, 1.0)
+            count += 3 * N
+            lows.append(r_bar - s.trust_region)
+            ups.append(r_bar + s.trust_region)
+        C = ineq.csc((count, n))
+        return CentroidalQP(
+            sp.csc_matrix(H),
+            np.asarray(g).ravel(),
+            A,
+            b,
+            C,
+            np.concatenate(lows),
+            np.concatenate(ups),
+            lay,
+        )
 
 
 def build_centroidal_qp(
@@ -232,184 +504,12 @@ def build_centroidal_qp(
             sole's gravity-aligned heading frame [m].
         settings: Weights and tolerances.
         linearization: Previous iterate; ``None`` for the torque-free first pass (no torque
-            rows' force terms, no trust region).
+            terms, no trust region).
         reference: Kinematic trajectory to track (consensus iterations), or ``None``.
     """
-    lay = VariableLayout.of(schedule)
-    corners = corner_positions(schedule)
-    H, g = _cost(schedule, lay, corners, mass, settings, linearization, reference)
-    A, b = _dynamics_rows(schedule, lay, corners, mass, initial_com, initial_linear_momentum,
-                          initial_angular_momentum, linearization)
-    ineq = _Rows()
-    _friction_rows(ineq, schedule, lay, settings)
-    _state_rows(ineq, schedule, lay, mass, angular_momentum_max, com_lower_in_foot,
-                com_upper_in_foot, settings, linearization)
-    _terminal_rows(ineq, schedule, lay, corners, linearization)
-    C, lower, upper = ineq.matrix(lay.n)
-    return CentroidalQP(H, g, A, b, C, lower, upper, lay)
-
-
-def _torque_terms(schedule: ContactSchedule, lay: VariableLayout, corners: FloatArray,
-                  knot: int, linearization: Linearization | None
-                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Linearised ``dk_i / m = Bf @ f_i + Br @ r_i + c``: returns (Bf, Br, c) with the columns
-    of ``Bf`` in the order of ``_knot_force_cols``."""
-    active = schedule.active_contacts(knot)
-    if linearization is None:
-        return np.zeros((3, 12 * len(active))), np.zeros((3, 3)), np.zeros(3)
-    r_bar = linearization.com[knot]
-    f_sum = linearization.forces[knot].sum(axis=(0, 1))
-    Bf = np.hstack([skew(corners[j, c] - r_bar) for j in active for c in range(4)])
-    Br = skew(f_sum)
-    return Bf, Br, -Br @ r_bar
-
-
-def _knot_force_cols(lay: VariableLayout, knot: int) -> list[int]:
-    cols: list[int] = []
-    for b, (i, _) in enumerate(lay.blocks):
-        if i == knot:
-            cols.extend(_span(lay.force(b), 12))
-    return cols
-
-
-def _cost(schedule: ContactSchedule, lay: VariableLayout, corners: FloatArray, mass: float,
-          settings: CentroidalSettings, linearization: Linearization | None,
-          reference: CentroidalReference | None) -> tuple[sp.csc_matrix, FloatArray]:
-    """Block-diagonal cost: momenta and their rates, forces, consensus tracking, slacks."""
-    blocks: list[tuple[list[int], FloatArray, FloatArray]] = []  # (cols, Q, q): 1/2 z'Qz + q'z
-    eye3 = np.eye(3)
-    for i in range(lay.n_knots):
-        fcols = _knot_force_cols(lay, i)
-        nfc = len(fcols)
-        sum_f = np.tile(eye3, nfc // 12 * 4)  # (3, nfc): sum of the knot's corner forces
-        Bf, Br, c = _torque_terms(schedule, lay, corners, i, linearization)
-        cols = list(_span(lay.com(i), 9)) + fcols
-        Q = np.zeros((9 + nfc, 9 + nfc))
-        q = np.zeros(9 + nfc)
-        Q[3:6, 3:6] += 2 * settings.w_linear_momentum * eye3
-        Q[6:9, 6:9] += 2 * settings.w_angular_momentum * eye3
-        Q[9:, 9:] += 2 * settings.w_force * np.eye(nfc)
-        # |g + F_i|^2
-        Q[9:, 9:] += 2 * settings.w_linear_momentum_rate * sum_f.T @ sum_f
-        q[9:] += 2 * settings.w_linear_momentum_rate * sum_f.T @ GRAVITY
-        # |Bf f + Br r + c|^2
-        J = np.zeros((3, 9 + nfc))
-        J[:, 0:3] = Br
-        J[:, 9:] = Bf
-        Q += 2 * settings.w_angular_momentum_rate * J.T @ J
-        q += 2 * settings.w_angular_momentum_rate * J.T @ c
-        if reference is not None:
-            Q[0:3, 0:3] += 2 * settings.w_track_com * eye3
-            q[0:3] -= 2 * settings.w_track_com * reference.com[i]
-            Q[6:9, 6:9] += 2 * settings.w_track_angular_momentum * eye3
-            q[6:9] -= 2 * settings.w_track_angular_momentum * reference.angular_momentum[i] / mass
-        blocks.append((cols, Q, q))
-    rows, cols_, vals = [], [], []
-    g = np.zeros(lay.n)
-    for cols, Q, q in blocks:
-        idx = np.asarray(cols)
-        rr, cc = np.meshgrid(idx, idx, indexing="ij")
-        rows.append(rr.ravel())
-        cols_.append(cc.ravel())
-        vals.append(Q.ravel())
-        g[idx] += q
-    slack = np.arange(lay.slack_offset, lay.n)
-    rows.append(slack)
-    cols_.append(slack)
-    vals.append(np.full(lay.n_slack, 1e-6))
-    g[slack] += settings.terminal_penalty
-    H = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols_))),
-                      shape=(lay.n, lay.n))
-    return H, g
-
-
-def _dynamics_rows(schedule: ContactSchedule, lay: VariableLayout, corners: FloatArray,
-                   mass: float, com0: FloatArray, lin0: FloatArray, ang0: FloatArray,
-                   linearization: Linearization | None) -> tuple[sp.csc_matrix, FloatArray]:
-    """Initial state and the (linearised) centroidal dynamics as equality rows."""
-    eq = _Rows()
-    eye3 = np.eye(3)
-    dt = schedule.dt
-    eq.add(np.eye(9), _span(lay.com(0), 9), np.concatenate(
-        [com0, np.asarray(lin0) / mass, np.asarray(ang0) / mass]), 0.0)
-    for i in range(lay.n_knots - 1):
-        fcols = _knot_force_cols(lay, i)
-        nfc = len(fcols)
-        sum_f = np.tile(eye3, nfc // 12 * 4)
-        # l_{i+1} - l_i - dt F_i = dt g
-        eq.add(np.hstack([eye3, -eye3, -dt * sum_f]),
-               list(_span(lay.lin(i + 1), 3)) + list(_span(lay.lin(i), 3)) + fcols,
-               dt * GRAVITY, 0.0)
-        # r_{i+1} - r_i - dt l_{i+1} = 0
-        eq.add(np.hstack([eye3, -eye3, -dt * eye3]),
-               list(_span(lay.com(i + 1), 3)) + list(_span(lay.com(i), 3))
-               + list(_span(lay.lin(i + 1), 3)), np.zeros(3), 0.0)
-        # k_{i+1} - k_i - dt (Bf f_i + Br r_i) = dt c
-        Bf, Br, c = _torque_terms(schedule, lay, corners, i, linearization)
-        eq.add(np.hstack([eye3, -eye3, -dt * Br, -dt * Bf]),
-               list(_span(lay.ang(i + 1), 3)) + list(_span(lay.ang(i), 3))
-               + list(_span(lay.com(i), 3)) + fcols, dt * c, 0.0)
-    A, b, _ = eq.matrix(lay.n)
-    return A, b
-
-
-def _friction_rows(rows: _Rows, schedule: ContactSchedule, lay: VariableLayout,
-                   settings: CentroidalSettings) -> None:
-    faces = [np.kron(np.eye(4), inscribed_pyramid_faces(c.placement.rotation, settings.mu,
-                                                         settings.n_faces))
-             for c in schedule.contacts]
-    for b, (_, j) in enumerate(lay.blocks):
-        rows.add(faces[j], _span(lay.force(b), 12), -_INF, 0.0)
-
-
-def _state_rows(rows: _Rows, schedule: ContactSchedule, lay: VariableLayout, mass: float,
-                angular_momentum_max: FloatArray, com_lower: FloatArray, com_upper: FloatArray,
-                settings: CentroidalSettings, linearization: Linearization | None) -> None:
-    """Trust region on the CoM (hard), CoM box above active soles and ``|k|`` bound (elastic).
-
-    The trust region is always feasible with the other rows elastic: the previous iterate's
-    forces reproduce ``r_bar`` exactly.
-    """
-    k_max = np.asarray(angular_momentum_max, float) / mass
-    lower, upper = np.asarray(com_lower, float), np.asarray(com_upper, float)
-    one = np.ones((3, 1))
-    for i in range(1, lay.n_knots):
-        if linearization is not None:
-            r_bar = linearization.com[i]
-            rows.add(np.eye(3), _span(lay.com(i), 3), r_bar - settings.trust_region,
-                     r_bar + settings.trust_region)
-        kcols = [*_span(lay.ang(i), 3), lay.slack_angular_momentum(i)]
-        rows.add(np.hstack([np.eye(3), one]), kcols, -k_max, _INF)
-        rows.add(np.hstack([np.eye(3), -one]), kcols, -_INF, k_max)
-        for j in schedule.active_contacts(i):
-            contact = schedule.contacts[j]
-            if not contact.end_effector.endswith("foot"):
-                continue
-            frame = yaw_frame(contact.placement)
-            R_T = frame.rotation.T
-            offset = R_T @ frame.translation
-            ccols = [*_span(lay.com(i), 3), lay.slack_com_box(i)]
-            rows.add(np.hstack([R_T, one]), ccols, lower + offset, _INF)
-            rows.add(np.hstack([R_T, -one]), ccols, -_INF, upper + offset)
-
-
-def _terminal_rows(rows: _Rows, schedule: ContactSchedule, lay: VariableLayout,
-                   corners: FloatArray, linearization: Linearization | None) -> None:
-    """``|e_j| <= s_j`` for e = (l_N, k_N, dl_N, dk_N) / m, and every slack ``>= 0``."""
-    N = lay.n_knots - 1
-    s0 = lay.slack_offset
-    eye3 = np.eye(3)
-    fcols = _knot_force_cols(lay, N)
-    sum_f = np.tile(eye3, len(fcols) // 12 * 4)
-    Bf, Br, c = _torque_terms(schedule, lay, corners, N, linearization)
-    terms: list[tuple[FloatArray, list[int], FloatArray]] = [
-        (eye3, list(_span(lay.lin(N), 3)), np.zeros(3)),
-        (eye3, list(_span(lay.ang(N), 3)), np.zeros(3)),
-        (sum_f, fcols, GRAVITY),
-        (np.hstack([Br, Bf]), list(_span(lay.com(N), 3)) + fcols, c),
-    ]
-    for t, (E, cols, e0) in enumerate(terms):
-        slack_cols = list(_span(s0 + 3 * t, 3))
-        rows.add(np.hstack([E, -eye3]), cols + slack_cols, -_INF, -e0)
-        rows.add(np.hstack([E, eye3]), cols + slack_cols, -e0, _INF)
-    rows.add(np.eye(lay.n_slack), _span(s0, lay.n_slack), 0.0, _INF)
+    builder = CentroidalQPBuilder(
+        schedule, mass, angular_momentum_max, com_lower_in_foot, com_upper_in_foot, settings
+    )
+    return builder.build(
+        initial_com, initial_linear_momentum, initial_angular_momentum, linearization, reference
+    )

@@ -14,10 +14,10 @@ from capgen.kinodynamics.centroidal_problem import (
     GRAVITY,
     N_TERMINAL,
     CentroidalQP,
+    CentroidalQPBuilder,
     CentroidalReference,
     CentroidalSettings,
     Linearization,
-    build_centroidal_qp,
     corner_positions,
 )
 from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
@@ -123,26 +123,36 @@ class QPWorkspace:
 def _violation(qp: CentroidalQP, z: FloatArray) -> float:
     """Largest violation of the QP's equality and inequality rows (mass-normalised)."""
     cz = qp.C @ z
-    return float(max(np.max(np.abs(qp.A @ z - qp.b), initial=0.0),
-                     np.max(qp.lower - cz, initial=0.0), np.max(cz - qp.upper, initial=0.0)))
+    return float(
+        max(
+            np.max(np.abs(qp.A @ z - qp.b), initial=0.0),
+            np.max(qp.lower - cz, initial=0.0),
+            np.max(cz - qp.upper, initial=0.0),
+        )
+    )
 
 
-def _trajectory(schedule: ContactSchedule, qp: CentroidalQP, z: FloatArray,
-                mass: float) -> tuple[CentroidalTrajectory, FloatArray, FloatArray]:
+def _trajectory(
+    schedule: ContactSchedule, qp: CentroidalQP, z: FloatArray, mass: float
+) -> tuple[CentroidalTrajectory, FloatArray, FloatArray]:
     """Knot trajectory of a QP solution, the mass-normalised forces (N+1, n_c, 4, 3) and the
     exact torques per unit mass (N+1, 3)."""
     lay = qp.layout
     corners = corner_positions(schedule)
     forces = np.zeros((lay.n_knots, len(schedule.contacts), 4, 3))
     for b, (i, j) in enumerate(lay.blocks):
-        forces[i, j] = z[lay.force(b): lay.force(b) + 12].reshape(4, 3)
+        forces[i, j] = z[lay.force(b) : lay.force(b) + 12].reshape(4, 3)
     states = z[: lay.force_offset].reshape(lay.n_knots, 9)
     com = states[:, 0:3]
     levers = corners[None, :, :, :] - com[:, None, None, :]
     tau_exact = np.cross(levers, forces).sum(axis=(1, 2))
     traj = CentroidalTrajectory(
-        times=schedule.times, com=com.copy(), linear_momentum=mass * states[:, 3:6],
-        angular_momentum=mass * states[:, 6:9], forces=mass * forces, corners=corners,
+        times=schedule.times,
+        com=com.copy(),
+        linear_momentum=mass * states[:, 3:6],
+        angular_momentum=mass * states[:, 6:9],
+        forces=mass * forces,
+        corners=corners,
     )
     return traj, forces, tau_exact
 
@@ -158,29 +168,48 @@ def solve_centroidal(
     workspace: QPWorkspace,
     reference: CentroidalReference | None = None,
     warm_start: CentroidalTrajectory | None = None,
+    builder: CentroidalQPBuilder | None = None,
 ) -> CentroidalSolution:
     """Optimise the centroidal motion of a schedule from an initial state.
 
     A torque-free pass (or ``warm_start``) gives the first linearisation point; then each SQP
     iteration linearises the bilinear torque about the last iterate inside the CoM trust region
-    until the CoM step and the exact torque residual are below tolerance.
+    until the CoM step and the exact torque residual are below tolerance. Pass the ``builder``
+    of this schedule to reuse its constant part across calls (consensus iterations).
     """
     build_time = solve_time = 0.0
-    args = (schedule, mass, initial.com, initial.linear_momentum, initial.angular_momentum,
-            angular_momentum_max, com_lower_in_foot, com_upper_in_foot, settings)
+    t_build = time.perf_counter()
+    if builder is None:
+        builder = CentroidalQPBuilder(
+            schedule, mass, angular_momentum_max, com_lower_in_foot, com_upper_in_foot, settings
+        )
+    build_time += time.perf_counter() - t_build
+    state0 = (initial.com, initial.linear_momentum, initial.angular_momentum)
     lin: Linearization | None = None
     if warm_start is not None:
         lin = _linearization_of(warm_start, mass)
     else:
         t0 = time.perf_counter()
-        qp0 = build_centroidal_qp(*args, linearization=None, reference=reference)
+        qp0 = builder.build(*state0, linearization=None, reference=reference)
         t1 = time.perf_counter()
         z, status = workspace.solve(qp0)
         solve_time += time.perf_counter() - t1
         build_time += t1 - t0
         if status != "solved":
-            return CentroidalSolution(False, False, f"qp_failed:{status}", None, np.inf, np.inf,
-                                      np.inf, np.inf, np.inf, 0, build_time, solve_time)
+            return CentroidalSolution(
+                False,
+                False,
+                f"qp_failed:{status}",
+                None,
+                np.inf,
+                np.inf,
+                np.inf,
+                np.inf,
+                np.inf,
+                0,
+                build_time,
+                solve_time,
+            )
         traj0, forces0, _ = _trajectory(schedule, qp0, z, mass)
         lin = Linearization(com=traj0.com, forces=forces0)
     traj: CentroidalTrajectory | None = None
@@ -188,9 +217,10 @@ def solve_centroidal(
     iterations = 0
     slack = k_excess = com_excess = residual = violation = np.inf
     status = "not_run"
-    for iterations in range(1, settings.max_iterations + 1):
+    for iteration in range(1, settings.max_iterations + 1):
+        iterations = iteration
         t0 = time.perf_counter()
-        qp = build_centroidal_qp(*args, linearization=lin, reference=reference)
+        qp = builder.build(*state0, linearization=lin, reference=reference)
         t1 = time.perf_counter()
         z, status = workspace.solve(qp)
         solve_time += time.perf_counter() - t1
@@ -200,10 +230,10 @@ def solve_centroidal(
         traj, forces, tau_exact = _trajectory(schedule, qp, z, mass)
         nf = qp.layout.slack_offset
         violation = _violation(qp, z)
-        slack = float(np.max(z[nf: nf + N_TERMINAL]))
+        slack = float(np.max(z[nf : nf + N_TERMINAL]))
         n_bound = qp.layout.n_knots - 1
-        k_excess = float(np.max(z[nf + N_TERMINAL: nf + N_TERMINAL + n_bound]))
-        com_excess = float(np.max(z[nf + N_TERMINAL + n_bound:]))
+        k_excess = float(np.max(z[nf + N_TERMINAL : nf + N_TERMINAL + n_bound]))
+        com_excess = float(np.max(z[nf + N_TERMINAL + n_bound :]))
         residual = _torque_residual(traj, tau_exact, mass)
         step = float(np.max(np.abs(traj.com - lin.com)))
         lin = Linearization(com=traj.com, forces=forces)
@@ -216,10 +246,21 @@ def solve_centroidal(
         reason = "converged" if converged else "sqp_not_converged"
     found = converged and violation < 1e-4
     tol = settings.terminal_tolerance
-    at_rest = (found and _terminal_error(traj, mass) <= tol and k_excess <= tol
-               and com_excess <= tol)
-    return CentroidalSolution(found, at_rest, reason, traj, slack, k_excess, com_excess,
-                              residual, violation, iterations, build_time, solve_time)
+    at_rest = found and _terminal_error(traj, mass) <= tol and k_excess <= tol and com_excess <= tol
+    return CentroidalSolution(
+        found,
+        at_rest,
+        reason,
+        traj,
+        slack,
+        k_excess,
+        com_excess,
+        residual,
+        violation,
+        iterations,
+        build_time,
+        solve_time,
+    )
 
 
 def _torque_residual(traj: CentroidalTrajectory, tau_exact: FloatArray, mass: float) -> float:
@@ -234,12 +275,14 @@ def _terminal_error(traj: CentroidalTrajectory | None, mass: float) -> float:
     f_sum = traj.forces[-1].sum(axis=(0, 1)) / mass
     levers = traj.corners - traj.com[-1][None, None, :]
     tau = np.cross(levers, traj.forces[-1]).sum(axis=(0, 1)) / mass
-    return float(max(
-        np.max(np.abs(traj.linear_momentum[-1])) / mass,
-        np.max(np.abs(traj.angular_momentum[-1])) / mass,
-        np.max(np.abs(f_sum + GRAVITY)),
-        np.max(np.abs(tau)),
-    ))
+    return float(
+        max(
+            np.max(np.abs(traj.linear_momentum[-1])) / mass,
+            np.max(np.abs(traj.angular_momentum[-1])) / mass,
+            np.max(np.abs(f_sum + GRAVITY)),
+            np.max(np.abs(tau)),
+        )
+    )
 
 
 def _linearization_of(traj: CentroidalTrajectory, mass: float) -> Linearization:

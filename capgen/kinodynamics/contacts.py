@@ -33,11 +33,20 @@ class ContactPhase:
     """
 
     end_effector: str
-    pose: tuple[float, float, float, float, float, float]
+    pose: tuple[float, ...]
     t_start: float
     t_end: float
     half_length: float
     half_width: float
+
+    def __post_init__(self) -> None:
+        if len(self.pose) != 6:
+            raise ProblemError(
+                f"contacts.{self.end_effector}.pose",
+                f"expected [x, y, z, roll, pitch, yaw], got {self.pose}",
+            )
+        if not self.t_end >= self.t_start:
+            raise ProblemError(f"contacts.{self.end_effector}.t_end", "must be >= t_start")
 
     @property
     def placement(self) -> pin.SE3:
@@ -48,10 +57,12 @@ class ContactPhase:
         """(4, 3) positions of the patch corners in the world [m]."""
         m = self.placement
         local = np.array(
-            [[sx * self.half_length, sy * self.half_width, 0.0]
-             for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+            [
+                [sx * self.half_length, sy * self.half_width, 0.0]
+                for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))
+            ]
         )
-        return np.asarray(local @ m.rotation.T + m.translation)
+        return np.asarray(local @ m.rotation.T + m.translation, dtype=np.float64)
 
     def is_active(self, t: float) -> bool:
         """Whether the contact can carry force at time ``t`` [s]."""
@@ -98,7 +109,7 @@ class ContactSchedule:
     @property
     def times(self) -> FloatArray:
         """Knot times ``0, dt, ..., horizon`` [s]."""
-        return np.arange(self.n_intervals + 1) * self.dt
+        return np.arange(self.n_intervals + 1, dtype=np.float64) * self.dt
 
     def active_contacts(self, knot: int) -> list[int]:
         """Indices of the contacts that carry force at a knot."""

@@ -9,8 +9,9 @@ import numpy as np
 from capgen.geometry import FloatArray
 
 
-def inscribed_pyramid_faces(rotation_contact_to_world: FloatArray, mu: float,
-                            n_faces: int = 8) -> FloatArray:
+def inscribed_pyramid_faces(
+    rotation_contact_to_world: FloatArray, mu: float, n_faces: int = 8
+) -> FloatArray:
     """Rows ``A`` (n_faces, 3) with ``A @ f <= 0`` iff force ``f`` lies in the pyramid.
 
     The pyramid's edges lie on the Coulomb cone of friction coefficient ``mu`` around the

@@ -12,9 +12,12 @@ from capgen.kinodynamics.whole_body import WholeBodyTrajectory
 from capgen.robot.robot_model import RobotModel
 
 
-def joint_torques(robot: RobotModel, schedule: ContactSchedule,
-                  whole_body: WholeBodyTrajectory,
-                  centroidal: CentroidalTrajectory) -> tuple[FloatArray, FloatArray]:
+def joint_torques(
+    robot: RobotModel,
+    schedule: ContactSchedule,
+    whole_body: WholeBodyTrajectory,
+    centroidal: CentroidalTrajectory,
+) -> tuple[FloatArray, FloatArray]:
     """Generalised forces ``tau = RNEA(q, v, a) - sum_c J_c' w_c`` at knots ``0..N-1``.
 
     ``a`` is the finite difference of the knot velocities; each contact's corner forces are
@@ -39,8 +42,9 @@ def joint_torques(robot: RobotModel, schedule: ContactSchedule,
             if not np.any(f):
                 continue
             origin = data.oMf[fid].translation
-            wrench = np.concatenate([f.sum(axis=0),
-                                     np.cross(centroidal.corners[j] - origin, f).sum(axis=0)])
+            wrench = np.concatenate(
+                [f.sum(axis=0), np.cross(centroidal.corners[j] - origin, f).sum(axis=0)]
+            )
             J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
             tau -= J.T @ wrench
         torques[i] = tau[6:]

@@ -16,7 +16,11 @@ import numpy as np
 import pinocchio as pin
 
 from capgen.geometry import FloatArray
-from capgen.kinodynamics.centroidal_problem import CentroidalReference, CentroidalSettings
+from capgen.kinodynamics.centroidal_problem import (
+    CentroidalQPBuilder,
+    CentroidalReference,
+    CentroidalSettings,
+)
 from capgen.kinodynamics.centroidal_qp import CentroidalSolution, QPWorkspace, solve_centroidal
 from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
 from capgen.kinodynamics.contacts import ContactSchedule
@@ -129,12 +133,23 @@ class KinoDynamicOptimizer:
         free = [n for n in self.robot.end_effectors if n not in {c.end_effector for c in held}]
         targets = free_end_effector_targets(self.robot, feet[0], free)
         q_guess = reference_configuration_on(self.robot, feet[0])
-        return fit_initial_state(self.robot, {c.end_effector: c.placement for c in held},
-                                 targets, state, q_guess, self.settings.kinematics)
+        return fit_initial_state(
+            self.robot,
+            {c.end_effector: c.placement for c in held},
+            targets,
+            state,
+            q_guess,
+            self.settings.kinematics,
+        )
 
-    def optimize(self, schedule: ContactSchedule, state: CentroidalState | None = None,
-                 q0: FloatArray | None = None, v0: FloatArray | None = None,
-                 keep_trajectories: bool = True) -> KinoDynamicResult:
+    def optimize(
+        self,
+        schedule: ContactSchedule,
+        state: CentroidalState | None = None,
+        q0: FloatArray | None = None,
+        v0: FloatArray | None = None,
+        keep_trajectories: bool = True,
+    ) -> KinoDynamicResult:
         """Optimise a motion for ``schedule`` from a centroidal ``state`` or a whole-body
         ``(q0, v0)`` (angular momentum may be non-zero); see the module docstring."""
         s = self.settings
@@ -143,9 +158,11 @@ class KinoDynamicOptimizer:
         t0 = time.perf_counter()
         if q0 is not None and v0 is not None:
             pin.computeCentroidalMomentum(robot.model, robot.data, q0, v0)
-            state = CentroidalState(np.array(robot.data.com[0]),
-                                    np.array(robot.data.hg.linear),
-                                    np.array(robot.data.hg.angular))
+            state = CentroidalState(
+                np.array(robot.data.com[0]),
+                np.array(robot.data.hg.linear),
+                np.array(robot.data.hg.angular),
+            )
             init = InitialState(q0, v0, 0.0, 0.0, 0.0)
         elif state is not None:
             init = self.initial_state(schedule, state)
@@ -157,14 +174,25 @@ class KinoDynamicOptimizer:
             "initial_contact": init.contact_error,
             "initial_momentum": init.momentum_error,
         }
-        if (init.com_error > s.tol_initial_com or init.contact_error > s.tol_initial_contact
-                or init.momentum_error > s.tol_initial_momentum):
+        if (
+            init.com_error > s.tol_initial_com
+            or init.contact_error > s.tol_initial_contact
+            or init.momentum_error > s.tol_initial_momentum
+        ):
             return KinoDynamicResult(False, "initial_state_unreachable", 0, residuals, timings)
         swings = self._swing_paths(schedule, init, state)
         if swings is None:
             residuals["touchdown_error"] = np.inf
             return KinoDynamicResult(False, "kinematics_unreachable", 0, residuals, timings)
         limits = robot.config.limits
+        builder = CentroidalQPBuilder(
+            schedule,
+            robot.mass,
+            np.array(limits.angular_momentum_max),
+            np.array(limits.com_lower_in_foot),
+            np.array(limits.com_upper_in_foot),
+            s.centroidal,
+        )
         reference: CentroidalReference | None = None
         dyn: CentroidalSolution | None = None
         kin: WholeBodyTrajectory | None = None
@@ -172,29 +200,59 @@ class KinoDynamicOptimizer:
         for iterations in range(1, s.max_iterations + 1):
             t1 = time.perf_counter()
             dyn = solve_centroidal(
-                schedule, robot.mass, state, np.array(limits.angular_momentum_max),
-                np.array(limits.com_lower_in_foot), np.array(limits.com_upper_in_foot),
-                s.centroidal, self.workspace, reference=reference,
-                warm_start=dyn.trajectory if dyn is not None else None)
+                schedule,
+                robot.mass,
+                state,
+                np.array(limits.angular_momentum_max),
+                np.array(limits.com_lower_in_foot),
+                np.array(limits.com_upper_in_foot),
+                s.centroidal,
+                self.workspace,
+                reference=reference,
+                warm_start=dyn.trajectory if dyn is not None else None,
+                builder=builder,
+            )
             t2 = time.perf_counter()
             timings["dynamics"] += t2 - t1
             _dynamics_residuals(residuals, dyn)
             if not dyn.found or dyn.trajectory is None:
                 # No converged motion: none was found that comes to rest. If the last iterate
                 # is still far from rest it is counted infeasible, else unresolved.
-                reason = ("dynamics_infeasible" if _far_from_rest(dyn, s.centroidal)
-                          else "dynamics_not_converged")
-                return self._result(False, reason, iterations, residuals, timings, dyn, kin,
-                                    None, keep_trajectories)
+                reason = (
+                    "dynamics_infeasible"
+                    if _far_from_rest(dyn, s.centroidal)
+                    else "dynamics_not_converged"
+                )
+                return self._result(
+                    False, reason, iterations, residuals, timings, dyn, kin, None, keep_trajectories
+                )
             if not dyn.at_rest and s.early_exit:
-                return self._result(False, "dynamics_infeasible", iterations, residuals,
-                                    timings, dyn, kin, None, keep_trajectories)
+                return self._result(
+                    False,
+                    "dynamics_infeasible",
+                    iterations,
+                    residuals,
+                    timings,
+                    dyn,
+                    kin,
+                    None,
+                    keep_trajectories,
+                )
             kin = track_centroidal(robot, schedule, dyn.trajectory, init, swings, s.kinematics)
             timings["kinematics"] += time.perf_counter() - t2
             if not np.isfinite(kin.contact_error):
                 residuals["contact_error"] = kin.contact_error
-                return self._result(False, "kinematics_unreachable", iterations, residuals,
-                                    timings, dyn, kin, None, keep_trajectories)
+                return self._result(
+                    False,
+                    "kinematics_unreachable",
+                    iterations,
+                    residuals,
+                    timings,
+                    dyn,
+                    kin,
+                    None,
+                    keep_trajectories,
+                )
             _consensus_residuals(residuals, dyn.trajectory, kin, robot.mass)
             reference = CentroidalReference(kin.com, kin.angular_momentum)
             if iterations >= s.min_iterations and self._consensus(residuals):
@@ -205,8 +263,11 @@ class KinoDynamicOptimizer:
         residuals["joint_limit_violation_rad"] = kin.joint_limit_violation
         if not dyn.at_rest:
             reason = "dynamics_infeasible"
-        elif (kin.contact_error > s.tol_contact or kin.touchdown_error > s.tol_touchdown
-              or kin.joint_limit_violation > s.tol_joint_limit):
+        elif (
+            kin.contact_error > s.tol_contact
+            or kin.touchdown_error > s.tol_touchdown
+            or kin.joint_limit_violation > s.tol_joint_limit
+        ):
             reason = "kinematics_unreachable"
         elif not self._consensus(residuals):
             reason = "no_consensus"
@@ -222,17 +283,29 @@ class KinoDynamicOptimizer:
             residuals["base_wrench_residual"] = float(np.max(np.abs(base)))
             if ratio > 1.0:
                 reason = "torque_limit"
-        return self._result(reason == "feasible", reason, iterations, residuals, timings, dyn,
-                            kin, torques, keep_trajectories)
+        return self._result(
+            reason == "feasible",
+            reason,
+            iterations,
+            residuals,
+            timings,
+            dyn,
+            kin,
+            torques,
+            keep_trajectories,
+        )
 
     def _consensus(self, residuals: dict[str, float]) -> bool:
         s = self.settings
-        return (residuals["consensus_com_m"] <= s.tol_consensus_com
-                and residuals["consensus_linear"] <= s.tol_consensus_linear
-                and residuals["consensus_angular"] <= s.tol_consensus_angular)
+        return (
+            residuals["consensus_com_m"] <= s.tol_consensus_com
+            and residuals["consensus_linear"] <= s.tol_consensus_linear
+            and residuals["consensus_angular"] <= s.tol_consensus_angular
+        )
 
-    def _swing_paths(self, schedule: ContactSchedule, init: InitialState,
-                     state: CentroidalState) -> dict[str, SwingPath] | None:
+    def _swing_paths(
+        self, schedule: ContactSchedule, init: InitialState, state: CentroidalState
+    ) -> dict[str, SwingPath] | None:
         """Paths of the end-effectors that make contact after ``t = 0``, or ``None`` when a
         contact pose cannot be reached even statically (then no motion can reach it)."""
         paths: dict[str, SwingPath] = {}
@@ -240,10 +313,12 @@ class KinoDynamicOptimizer:
         for c in schedule.contacts:
             if c.t_start <= 1e-9:
                 continue
-            held = {h.end_effector: h.placement for h in schedule.contacts
-                    if h.is_active(c.t_start)}
-            static = fit_initial_state(robot, held, {}, state, init.q, self.settings.kinematics,
-                                       com_weight=1e-2)
+            held = {
+                h.end_effector: h.placement for h in schedule.contacts if h.is_active(c.t_start)
+            }
+            static = fit_initial_state(
+                robot, held, {}, state, init.q, self.settings.kinematics, com_weight=1e-2
+            )
             if static.contact_error > self.settings.tol_touchdown:
                 return None
             is_foot = c.end_effector.endswith("foot")
@@ -252,19 +327,40 @@ class KinoDynamicOptimizer:
             chain_v, chain_q = ((), ()) if is_foot else kinematic_chain(robot, c.end_effector)
             clearance = robot.config.swing_clearance if is_foot else 0.0
             paths[c.end_effector] = SwingPath(
-                c.end_effector, robot.frame_placement(init.q, c.end_effector), c.placement,
-                c.t_start, clearance, init.q, static.q, chain_v, chain_q)
+                c.end_effector,
+                robot.frame_placement(init.q, c.end_effector),
+                c.placement,
+                c.t_start,
+                clearance,
+                init.q,
+                static.q,
+                chain_v,
+                chain_q,
+            )
         return paths
 
     @staticmethod
-    def _result(feasible: bool, reason: str, iterations: int, residuals: dict[str, float],
-                timings: dict[str, float], dyn: CentroidalSolution | None,
-                kin: WholeBodyTrajectory | None, torques: FloatArray | None,
-                keep: bool) -> KinoDynamicResult:
+    def _result(
+        feasible: bool,
+        reason: str,
+        iterations: int,
+        residuals: dict[str, float],
+        timings: dict[str, float],
+        dyn: CentroidalSolution | None,
+        kin: WholeBodyTrajectory | None,
+        torques: FloatArray | None,
+        keep: bool,
+    ) -> KinoDynamicResult:
         return KinoDynamicResult(
-            feasible, reason, iterations, residuals, timings,
+            feasible,
+            reason,
+            iterations,
+            residuals,
+            timings,
             centroidal=dyn.trajectory if (keep and dyn is not None) else None,
-            whole_body=kin if keep else None, torques=torques if keep else None)
+            whole_body=kin if keep else None,
+            torques=torques if keep else None,
+        )
 
 
 def _far_from_rest(dyn: CentroidalSolution, settings: CentroidalSettings) -> bool:
@@ -282,10 +378,13 @@ def _dynamics_residuals(residuals: dict[str, float], dyn: CentroidalSolution) ->
     residuals["sqp_iterations"] = float(dyn.iterations)
 
 
-def _consensus_residuals(residuals: dict[str, float], dyn: CentroidalTrajectory,
-                         kin: WholeBodyTrajectory, mass: float) -> None:
+def _consensus_residuals(
+    residuals: dict[str, float], dyn: CentroidalTrajectory, kin: WholeBodyTrajectory, mass: float
+) -> None:
     residuals["consensus_com_m"] = float(np.max(np.abs(dyn.com - kin.com)))
     residuals["consensus_linear"] = float(
-        np.max(np.abs(dyn.linear_momentum - kin.linear_momentum)) / mass)
+        np.max(np.abs(dyn.linear_momentum - kin.linear_momentum)) / mass
+    )
     residuals["consensus_angular"] = float(
-        np.max(np.abs(dyn.angular_momentum - kin.angular_momentum)) / mass)
+        np.max(np.abs(dyn.angular_momentum - kin.angular_momentum)) / mass
+    )

@@ -176,8 +176,14 @@ def fit_initial_state(
         dq_upper = np.full(robot.nv, _BIG)
         dq_lower[6:] = robot.q_lower[7:] - q[7:]
         dq_upper[6:] = robot.q_upper[7:] - q[7:]
-        dq, ok = qp.solve(JW @ J + settings.ik_damping * np.eye(robot.nv), JW @ e,
-                          np.zeros((0, robot.nv)), np.zeros(0), dq_lower, dq_upper)
+        dq, ok = qp.solve(
+            JW @ J + settings.ik_damping * np.eye(robot.nv),
+            JW @ e,
+            np.zeros((0, robot.nv)),
+            np.zeros(0),
+            dq_lower,
+            dq_upper,
+        )
         if not ok:
             break
         q = pin.integrate(model, q, dq)
@@ -187,15 +193,20 @@ def fit_initial_state(
     pin.computeJointJacobians(model, data, q)
     pin.updateFramePlacements(model, data)
     contact_error = max(
-        (float(np.max(np.abs(_frame_error(model, data, ee[n].frame_id, t))))
-         for n, t in held.items()), default=0.0)
+        (
+            float(np.max(np.abs(_frame_error(model, data, ee[n].frame_id, t))))
+            for n, t in held.items()
+        ),
+        default=0.0,
+    )
     com_error = float(np.linalg.norm(pin.centerOfMass(model, data, q, False) - state.com))
     v, momentum_error = _minimum_norm_velocity(robot, q, list(held), state)
     return InitialState(q, v, contact_error, com_error, momentum_error)
 
 
-def _minimum_norm_velocity(robot: RobotModel, q: FloatArray, held: list[str],
-                           state: CentroidalState) -> tuple[FloatArray, float]:
+def _minimum_norm_velocity(
+    robot: RobotModel, q: FloatArray, held: list[str], state: CentroidalState
+) -> tuple[FloatArray, float]:
     """Least-norm ``v`` with held contacts still and ``A_g v = (l0, k0)``."""
     model, data = robot.model, robot.data
     pin.computeJointJacobians(model, data, q)
@@ -207,7 +218,7 @@ def _minimum_norm_velocity(robot: RobotModel, q: FloatArray, held: list[str],
     target.append(np.concatenate([state.linear_momentum, state.angular_momentum]) / robot.mass)
     J = np.vstack(rows)
     b = np.concatenate(target)
-    v = np.linalg.lstsq(J, b, rcond=None)[0]
+    v = np.asarray(np.linalg.lstsq(J, b, rcond=None)[0], dtype=float)
     return v, float(np.max(np.abs(J @ v - b)))
 
 
@@ -254,8 +265,9 @@ class SwingPath:
         s = tau * tau * (3.0 - 2.0 * tau)
         p = (1 - s) * self.start.translation + s * self.end.translation
         p = p + np.array([0.0, 0.0, 4.0 * self.clearance * tau * (1.0 - tau)])
-        rot = self.start.rotation @ pin.exp3(s * pin.log3(self.start.rotation.T
-                                                          @ self.end.rotation))
+        rot = self.start.rotation @ pin.exp3(
+            s * pin.log3(self.start.rotation.T @ self.end.rotation)
+        )
         return pin.SE3(rot, p)
 
 
@@ -267,8 +279,15 @@ class _VelocityQP:
         self.nv = nv
         self._qps: dict[int, proxsuite.proxqp.dense.QP] = {}
 
-    def solve(self, H: FloatArray, g: FloatArray, A: FloatArray, b: FloatArray,
-              v_lower: FloatArray, v_upper: FloatArray) -> tuple[FloatArray, bool]:
+    def solve(
+        self,
+        H: FloatArray,
+        g: FloatArray,
+        A: FloatArray,
+        b: FloatArray,
+        v_lower: FloatArray,
+        v_upper: FloatArray,
+    ) -> tuple[FloatArray, bool]:
         """Minimise ``1/2 v'Hv + g'v`` with ``A v = b`` and ``v_lower <= v <= v_upper``."""
         n_eq = A.shape[0]
         qp = self._qps.get(n_eq)
@@ -285,7 +304,8 @@ class _VelocityQP:
             self._qps[n_eq] = qp
         else:
             qp.settings.initial_guess = (
-                proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT)
+                proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            )
             qp.update(H=H, g=g, A=A, b=b, l_box=v_lower, u_box=v_upper)
         qp.solve()
         ok = qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
@@ -325,13 +345,27 @@ def track_centroidal(
         t_now, t_next = i * dt, (i + 1) * dt
         held = [c for c in schedule.contacts if c.is_active(t_now) and c.is_active(t_next)]
         moving = {n: p for n, p in swings.items() if t_now < p.t_end - 1e-9}
-        h_target = np.concatenate([target.linear_momentum[i + 1],
-                                   target.angular_momentum[i + 1]]) / robot.mass
+        h_target = (
+            np.concatenate([target.linear_momentum[i + 1], target.angular_momentum[i + 1]])
+            / robot.mass
+        )
         v = vs[i].copy()
         for _ in range(settings.knot_iterations):
             q_next = pin.integrate(model, qs[i], v * dt)
-            dv = _knot_correction(robot, qp, qs[i], q_next, v, held, moving, t_next,
-                                  target.com[i + 1], h_target, dt, settings)
+            dv = _knot_correction(
+                robot,
+                qp,
+                qs[i],
+                q_next,
+                v,
+                held,
+                moving,
+                t_next,
+                target.com[i + 1],
+                h_target,
+                dt,
+                settings,
+            )
             if dv is None:
                 return _failed(schedule, qs, vs, i)
             v = v + dv
@@ -339,24 +373,37 @@ def track_centroidal(
         vs[i + 1], qs[i + 1] = v, q_next
         pin.framesForwardKinematics(model, data, q_next)
         for c in held:
-            err = _frame_error(model, data, robot.end_effectors[c.end_effector].frame_id,
-                               c.placement)
+            err = _frame_error(
+                model, data, robot.end_effectors[c.end_effector].frame_id, c.placement
+            )
             contact_error = max(contact_error, float(np.max(np.abs(err))))
         for name, path in moving.items():
             if abs(t_next - path.t_end) < 1e-9:
                 err = _frame_error(model, data, robot.end_effectors[name].frame_id, path.end)
                 touchdown_error = max(touchdown_error, float(np.max(np.abs(err))))
     coms, lin, ang = _centroidal_of(robot, qs, vs, dt)
-    violation = float(max(np.max(qs[:, 7:] - robot.q_upper[7:]),
-                          np.max(robot.q_lower[7:] - qs[:, 7:]), 0.0))
-    return WholeBodyTrajectory(schedule.times, qs, vs, coms, lin, ang, contact_error,
-                               touchdown_error, violation)
+    violation = float(
+        max(np.max(qs[:, 7:] - robot.q_upper[7:]), np.max(robot.q_lower[7:] - qs[:, 7:]), 0.0)
+    )
+    return WholeBodyTrajectory(
+        schedule.times, qs, vs, coms, lin, ang, contact_error, touchdown_error, violation
+    )
 
 
-def _knot_correction(robot: RobotModel, qp: _VelocityQP, q_now: FloatArray, q_next: FloatArray,
-                     v: FloatArray, held: list[ContactPhase], moving: Mapping[str, SwingPath],
-                     t_next: float, com_target: FloatArray, h_target: FloatArray, dt: float,
-                     settings: KinematicsSettings) -> FloatArray | None:
+def _knot_correction(
+    robot: RobotModel,
+    qp: _VelocityQP,
+    q_now: FloatArray,
+    q_next: FloatArray,
+    v: FloatArray,
+    held: list[ContactPhase],
+    moving: Mapping[str, SwingPath],
+    t_next: float,
+    com_target: FloatArray,
+    h_target: FloatArray,
+    dt: float,
+    settings: KinematicsSettings,
+) -> FloatArray | None:
     """Velocity correction ``dv`` from the task errors and Jacobians at the predicted
     ``q_next`` (errors in position, so ``J dv dt = err``); ``None`` if its QP failed."""
     model, data = robot.model, robot.data
@@ -406,18 +453,21 @@ def _knot_correction(robot: RobotModel, qp: _VelocityQP, q_now: FloatArray, q_ne
     return dv if ok else None
 
 
-def _failed(schedule: ContactSchedule, qs: FloatArray, vs: FloatArray,
-            knot: int) -> WholeBodyTrajectory:
+def _failed(
+    schedule: ContactSchedule, qs: FloatArray, vs: FloatArray, knot: int
+) -> WholeBodyTrajectory:
     """Trajectory of a tracking whose knot QP failed: the reached knots repeated, errors inf."""
-    qs[knot + 1:] = qs[knot]
-    vs[knot + 1:] = 0.0
+    qs[knot + 1 :] = qs[knot]
+    vs[knot + 1 :] = 0.0
     nan3 = np.full((len(qs), 3), np.nan)
-    return WholeBodyTrajectory(schedule.times, qs, vs, nan3, nan3.copy(), nan3.copy(),
-                               np.inf, np.inf, np.inf)
+    return WholeBodyTrajectory(
+        schedule.times, qs, vs, nan3, nan3.copy(), nan3.copy(), np.inf, np.inf, np.inf
+    )
 
 
-def _centroidal_of(robot: RobotModel, qs: FloatArray, vs: FloatArray,
-                   dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+def _centroidal_of(
+    robot: RobotModel, qs: FloatArray, vs: FloatArray, dt: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """CoM and centroidal momenta of a knot trajectory, discretised as the dynamics is.
 
     The dynamics integrates ``r_{i+1} = r_i + dt l_{i+1} / m``, so the kinematic linear
@@ -440,8 +490,9 @@ def _centroidal_of(robot: RobotModel, qs: FloatArray, vs: FloatArray,
     return coms, lin, ang
 
 
-def free_end_effector_targets(robot: RobotModel, stance: ContactPhase,
-                              free: list[str]) -> dict[str, pin.SE3]:
+def free_end_effector_targets(
+    robot: RobotModel, stance: ContactPhase, free: list[str]
+) -> dict[str, pin.SE3]:
     """Reference placements of free end-effectors relative to a standing sole.
 
     They are the placements of the reference posture expressed in the stance foot's
@@ -456,7 +507,8 @@ def free_end_effector_targets(robot: RobotModel, stance: ContactPhase,
         placement = stance_now * stance_ref.actInv(ref)
         if name.endswith("foot"):
             placement.translation = placement.translation + np.array(
-                [0.0, 0.0, robot.config.swing_clearance])
+                [0.0, 0.0, robot.config.swing_clearance]
+            )
         targets[name] = placement
     return targets
 
@@ -476,25 +528,25 @@ def kinematic_chain(robot: RobotModel, name: str) -> tuple[tuple[int, ...], tupl
     other one (the arm without the torso, the leg without the base)."""
     model = robot.model
 
-    def supports(ee: str) -> set[int]:
+    def supporting(ee: str) -> set[int]:
         joint = model.frames[robot.end_effectors[ee].frame_id].parentJoint
         return {int(j) for j in model.supports[joint] if j > 1}
 
-    shared = set().union(*(supports(o) for o in robot.end_effectors if o != name))
-    supports = sorted(supports(name) - shared)
-    chain_v = tuple(int(model.joints[j].idx_v) for j in supports)
-    chain_q = tuple(int(model.joints[j].idx_q) for j in supports)
+    shared = set().union(*(supporting(o) for o in robot.end_effectors if o != name))
+    own = sorted(supporting(name) - shared)
+    chain_v = tuple(int(model.joints[j].idx_v) for j in own)
+    chain_q = tuple(int(model.joints[j].idx_q) for j in own)
     return chain_v, chain_q
 
 
 __all__ = [
-    "kinematic_chain",
     "InitialState",
     "KinematicsSettings",
     "SwingPath",
     "WholeBodyTrajectory",
     "fit_initial_state",
     "free_end_effector_targets",
+    "kinematic_chain",
     "reference_configuration_on",
     "track_centroidal",
 ]

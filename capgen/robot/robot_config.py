@@ -144,8 +144,16 @@ def _as_triple(value: Any, field_name: str) -> tuple[float, float, float]:
 
 def robot_config_from_dict(raw: Mapping[str, Any]) -> RobotConfig:
     """Build a :class:`RobotConfig` from the plain mapping of a YAML file, checking every field."""
-    known = {"name", "urdf", "srdf", "srdf_posture", "posture", "end_effectors", "limits",
-             "swing_clearance"}
+    known = {
+        "name",
+        "urdf",
+        "srdf",
+        "srdf_posture",
+        "posture",
+        "end_effectors",
+        "limits",
+        "swing_clearance",
+    }
     unknown = sorted(set(raw) - known)
     if unknown:
         raise RobotConfigError(unknown[0], f"unknown field; valid fields are {sorted(known)}")
@@ -163,8 +171,9 @@ def robot_config_from_dict(raw: Mapping[str, Any]) -> RobotConfig:
                 half_length=float(ee.pop("half_length")),
                 half_width=float(ee.pop("half_width")),
                 parent=ee.pop("parent", None),
-                offset_xyz=_as_triple(ee.pop("offset_xyz", (0, 0, 0)),
-                                      f"end_effectors.{name}.offset_xyz"),
+                offset_xyz=_as_triple(
+                    ee.pop("offset_xyz", (0, 0, 0)), f"end_effectors.{name}.offset_xyz"
+                ),
                 normal_axis=str(ee.pop("normal_axis", "+z")),
                 forward_axis=str(ee.pop("forward_axis", "+x")),
             )
@@ -177,13 +186,16 @@ def robot_config_from_dict(raw: Mapping[str, Any]) -> RobotConfig:
     limits = RobotLimits(
         angular_momentum_max=_as_triple(
             limits_raw.pop("angular_momentum_max", defaults.angular_momentum_max),
-            "limits.angular_momentum_max"),
+            "limits.angular_momentum_max",
+        ),
         com_lower_in_foot=_as_triple(
             limits_raw.pop("com_lower_in_foot", defaults.com_lower_in_foot),
-            "limits.com_lower_in_foot"),
+            "limits.com_lower_in_foot",
+        ),
         com_upper_in_foot=_as_triple(
             limits_raw.pop("com_upper_in_foot", defaults.com_upper_in_foot),
-            "limits.com_upper_in_foot"),
+            "limits.com_upper_in_foot",
+        ),
         position_margin=float(limits_raw.pop("position_margin", defaults.position_margin)),
         torque_scale=float(limits_raw.pop("torque_scale", defaults.torque_scale)),
     )

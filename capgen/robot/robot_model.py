@@ -136,8 +136,10 @@ class RobotModel:
         for name, ee in config.end_effectors.items():
             fid = _add_contact_frame(self.model, name, ee)
             corners = np.array(
-                [[sx * ee.half_length, sy * ee.half_width, 0.0]
-                 for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+                [
+                    [sx * ee.half_length, sy * ee.half_width, 0.0]
+                    for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))
+                ]
             )
             self.end_effectors[name] = EndEffector(name, fid, corners)
         self.data: pin.Data = self.model.createData()

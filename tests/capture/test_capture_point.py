@@ -35,17 +35,23 @@ def test_capture_point_decides_zero_step_capture(labeler: CaptureLabeler) -> Non
     while sum(checked.values()) < 200:
         com_xy = rng.uniform(-1, 1, 2) * np.array([0.06, 0.03])
         want_inside = checked["inside"] <= checked["outside"]
-        target = (rng.uniform(-1, 1, 2) * (SOLE_HALF - 0.03) if want_inside
-                  else _point_outside(rng, 0.10 + rng.uniform(0, 0.15)))
+        target = (
+            rng.uniform(-1, 1, 2) * (SOLE_HALF - 0.03)
+            if want_inside
+            else _point_outside(rng, 0.10 + rng.uniform(0, 0.15))
+        )
         velocity = (target - com_xy) * omega  # xi = com + v / omega
         xi = com_xy + velocity / omega
         margin = _distance_outside(xi)
         if -0.03 < margin < 0.10:
             continue
-        problem = {"motion": "zero_step", "stance_foot": "left",
-                   "stance_foot_pose": [0.0, FOOT_Y, 0.0, 0.0, 0.0, 0.0],
-                   "com_position": [com_xy[0], FOOT_Y + com_xy[1], height],
-                   "linear_momentum": [mass * velocity[0], mass * velocity[1], 0.0]}
+        problem = {
+            "motion": "zero_step",
+            "stance_foot": "left",
+            "stance_foot_pose": [0.0, FOOT_Y, 0.0, 0.0, 0.0, 0.0],
+            "com_position": [com_xy[0], FOOT_Y + com_xy[1], height],
+            "linear_momentum": [mass * velocity[0], mass * velocity[1], 0.0],
+        }
         result = labeler.label(problem)
         expected = margin <= -0.03
         checked["inside" if expected else "outside"] += 1

@@ -15,10 +15,19 @@ FOOT = [0.0, 0.085, 0.0, 0.0, 0.0, 0.0]
 COM = [0.0, 0.085, 0.86]
 
 
-def _zero_step(mass: float, velocity: list[float], com: list[float] | None = None,
-               foot: list[float] | None = None) -> dict:
-    return {"motion": "zero_step", "stance_foot": "left", "stance_foot_pose": foot or FOOT,
-            "com_position": com or COM, "linear_momentum": [mass * v for v in velocity]}
+def _zero_step(
+    mass: float,
+    velocity: list[float],
+    com: list[float] | None = None,
+    foot: list[float] | None = None,
+) -> dict:
+    return {
+        "motion": "zero_step",
+        "stance_foot": "left",
+        "stance_foot_pose": foot or FOOT,
+        "com_position": com or COM,
+        "linear_momentum": [mass * v for v in velocity],
+    }
 
 
 def test_standing_still_is_captured(labeler: CaptureLabeler) -> None:
@@ -45,13 +54,16 @@ def test_lateral_push_of_2_m_per_s_is_dynamics_infeasible(labeler: CaptureLabele
 
 @pytest.mark.slow
 @pytest.mark.parametrize("azimuth_deg", [0, 90, 180, 270, 45])
-def test_zero_step_capture_is_monotone_in_push_magnitude(labeler: CaptureLabeler,
-                                                         azimuth_deg: float) -> None:
+def test_zero_step_capture_is_monotone_in_push_magnitude(
+    labeler: CaptureLabeler, azimuth_deg: float
+) -> None:
     """From a CoM over the foot, a harder push in the same direction is never easier."""
     a = math.radians(azimuth_deg)
     direction = [math.cos(a), math.sin(a), 0.0]
-    labels = [labeler.label(_zero_step(labeler.robot.mass, [s * d for d in direction])).captured
-              for s in np.linspace(0.0, 0.9, 10)]
+    labels = [
+        labeler.label(_zero_step(labeler.robot.mass, [s * d for d in direction])).captured
+        for s in np.linspace(0.0, 0.9, 10)
+    ]
     assert labels[0] is True and labels[-1] is False
     first_failure = labels.index(False)
     assert all(label is False for label in labels[first_failure:]), labels
@@ -62,9 +74,14 @@ def test_mirrored_problem_gets_the_same_label(labeler: CaptureLabeler) -> None:
     problems = [
         _zero_step(m, [0.2, 0.1, 0.0]),
         _zero_step(m, [0.0, 0.6, 0.0]),
-        {"motion": "one_step_foot", "stance_foot": "left", "stance_foot_pose": FOOT,
-         "com_position": COM, "linear_momentum": [0, -0.5 * m, 0],
-         "capture_pose": [0.0, -0.25, 0.0, 0.0, 0.0, 0.0]},
+        {
+            "motion": "one_step_foot",
+            "stance_foot": "left",
+            "stance_foot_pose": FOOT,
+            "com_position": COM,
+            "linear_momentum": [0, -0.5 * m, 0],
+            "capture_pose": [0.0, -0.25, 0.0, 0.0, 0.0, 0.0],
+        },
     ]
     for raw in problems:
         problem = CaptureProblem.from_dict(raw)
@@ -73,13 +90,19 @@ def test_mirrored_problem_gets_the_same_label(labeler: CaptureLabeler) -> None:
 
 
 def test_step_in_the_push_direction_captures_and_against_it_does_not(
-        labeler: CaptureLabeler) -> None:
+    labeler: CaptureLabeler,
+) -> None:
     m = labeler.robot.mass
     push = [0.0, -0.5 * m, 0.0]  # to the right, away from the standing left foot
     zero = labeler.label({**_zero_step(m, [0, 0, 0]), "linear_momentum": push})
     assert zero.captured is False
-    step = {"motion": "one_step_foot", "stance_foot": "left", "stance_foot_pose": FOOT,
-            "com_position": COM, "linear_momentum": push}
+    step = {
+        "motion": "one_step_foot",
+        "stance_foot": "left",
+        "stance_foot_pose": FOOT,
+        "com_position": COM,
+        "linear_momentum": push,
+    }
     along = labeler.label({**step, "capture_pose": [0.0, -0.25, 0.0, 0.0, 0.0, 0.0]})
     against = labeler.label({**step, "capture_pose": [0.0, 0.40, 0.0, 0.0, 0.0, 0.0]})
     assert along.captured is True and along.touchdown_s in (0.2, 0.4, 0.6)
@@ -87,23 +110,36 @@ def test_step_in_the_push_direction_captures_and_against_it_does_not(
 
 
 def test_push_toward_a_wall_is_stopped_by_a_palm_contact_in_the_dynamics(
-        labeler: CaptureLabeler) -> None:
+    labeler: CaptureLabeler,
+) -> None:
     """The centroidal dynamics stops a push toward a wall with a palm on it, and cannot
     without it. (The full labeler still rejects this Talos palm capture in its kinematics or
     wrist-torque checks: see docs/design.md, "Known limits".)"""
     robot = labeler.robot
     m = robot.mass
     push = [0.0, 0.5 * m, 0.0]  # toward +y, where the wall is
-    problem = CaptureProblem.from_dict({
-        "motion": "one_step_palm_same", "stance_foot": "left", "stance_foot_pose": FOOT,
-        "com_position": COM, "linear_momentum": push,
-        # wall at y = 0.58 m beside the left hand, normal pointing back to the robot (-y)
-        "capture_pose": [0.15, 0.58, 0.75, math.pi / 2, math.pi / 2, 0.0]})
+    problem = CaptureProblem.from_dict(
+        {
+            "motion": "one_step_palm_same",
+            "stance_foot": "left",
+            "stance_foot_pose": FOOT,
+            "com_position": COM,
+            "linear_momentum": push,
+            # wall at y = 0.58 m beside the left hand, normal pointing back to the robot (-y)
+            "capture_pose": [0.15, 0.58, 0.75, math.pi / 2, math.pi / 2, 0.0],
+        }
+    )
     state = CentroidalState(np.array(COM), np.array(push), np.zeros(3))
     limits = robot.config.limits
-    args = (robot.mass, state, np.array(limits.angular_momentum_max),
-            np.array(limits.com_lower_in_foot), np.array(limits.com_upper_in_foot),
-            CentroidalSettings(), QPWorkspace())
+    args = (
+        robot.mass,
+        state,
+        np.array(limits.angular_momentum_max),
+        np.array(limits.com_lower_in_foot),
+        np.array(limits.com_upper_in_foot),
+        CentroidalSettings(),
+        QPWorkspace(),
+    )
     with_palm = solve_centroidal(capture_schedule(problem, robot, CaptureSettings(), 0.4), *args)
     zero = CaptureProblem.from_dict({**_zero_step(m, [0, 0, 0]), "linear_momentum": push})
     without = solve_centroidal(capture_schedule(zero, robot, CaptureSettings(), None), *args)

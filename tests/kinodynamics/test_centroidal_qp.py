@@ -25,28 +25,36 @@ COM_HIGH = np.array([0.3, 0.3, 1.0])
 
 
 def _one_foot(pose: tuple[float, ...] = (0, 0, 0, 0, 0, 0)) -> ContactSchedule:
-    return ContactSchedule((ContactPhase("left_foot", pose, 0.0, math.inf, 0.1, 0.065),), 1.5,
-                           0.1)
+    return ContactSchedule((ContactPhase("left_foot", pose, 0.0, math.inf, 0.1, 0.065),), 1.5, 0.1)
 
 
-def _solve(schedule: ContactSchedule, com: list[float], lin: list[float],
-           backend: str = "piqp"):
+def _solve(schedule: ContactSchedule, com: list[float], lin: list[float], backend: str = "piqp"):
     state = CentroidalState(np.array(com), np.array(lin), np.zeros(3))
-    return solve_centroidal(schedule, MASS, state, K_MAX, COM_LOW, COM_HIGH,
-                            CentroidalSettings(), QPWorkspace(backend))
+    return solve_centroidal(
+        schedule, MASS, state, K_MAX, COM_LOW, COM_HIGH, CentroidalSettings(), QPWorkspace(backend)
+    )
 
 
 def test_static_standing_satisfies_the_built_dynamics_rows() -> None:
     """Known answer: CoM still above the sole, each corner carrying m g / 4 straight up."""
     schedule = _one_foot()
-    qp = build_centroidal_qp(schedule, MASS, np.array([0, 0, 0.9]), np.zeros(3), np.zeros(3),
-                             K_MAX, COM_LOW, COM_HIGH, CentroidalSettings())
+    qp = build_centroidal_qp(
+        schedule,
+        MASS,
+        np.array([0, 0, 0.9]),
+        np.zeros(3),
+        np.zeros(3),
+        K_MAX,
+        COM_LOW,
+        COM_HIGH,
+        CentroidalSettings(),
+    )
     lay: VariableLayout = qp.layout
     z = np.zeros(lay.n)
     for i in range(lay.n_knots):
-        z[lay.com(i): lay.com(i) + 3] = [0, 0, 0.9]
+        z[lay.com(i) : lay.com(i) + 3] = [0, 0, 0.9]
     for b in range(len(lay.blocks)):
-        z[lay.force(b): lay.force(b) + 12] = np.tile(-GRAVITY / 4, 4)
+        z[lay.force(b) : lay.force(b) + 12] = np.tile(-GRAVITY / 4, 4)
     assert np.allclose(qp.A @ z, qp.b, atol=1e-12)
     cz = qp.C @ z
     assert np.all(cz >= qp.lower - 1e-12) and np.all(cz <= qp.upper + 1e-12)

@@ -32,14 +32,15 @@ def test_four_faces_give_mu_over_sqrt2_and_eight_keep_92_percent() -> None:
     along_face_normal = np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0])
     f4 = inscribed_pyramid_faces(np.eye(3), mu, 4)
     assert _inside(f4, np.array([0, 0, 1.0]) + 0.999 * mu / math.sqrt(2) * along_face_normal)
-    assert not _inside(f4, np.array([0, 0, 1.0]) + 1.001 * mu / math.sqrt(2)
-                       * along_face_normal)
+    assert not _inside(f4, np.array([0, 0, 1.0]) + 1.001 * mu / math.sqrt(2) * along_face_normal)
     f8 = inscribed_pyramid_faces(np.eye(3), mu, 8)
     worst = mu * math.cos(math.pi / 8)
     assert worst > 0.92 * mu
-    assert _inside(f8, np.array([0, 0, 1.0]) + 0.999 * worst * np.array([math.cos(math.pi / 8),
-                                                                          math.sin(math.pi / 8),
-                                                                          0.0]))
+    assert _inside(
+        f8,
+        np.array([0, 0, 1.0])
+        + 0.999 * worst * np.array([math.cos(math.pi / 8), math.sin(math.pi / 8), 0.0]),
+    )
 
 
 def test_standing_on_25_degree_tilt_with_four_and_eight_faces() -> None:

@@ -26,33 +26,33 @@ def test_shipped_configs_load(name: str) -> None:
 
 
 def test_unknown_robot_lists_known_ones() -> None:
-    with pytest.raises(RobotConfigError, match="known robots: .*talos"):
+    with pytest.raises(RobotConfigError, match=r"known robots: .*talos"):
         load_robot_config("atlas")
 
 
 def test_unknown_field_is_named() -> None:
     raw = _raw("talos")
     raw["limitz"] = {}
-    with pytest.raises(RobotConfigError, match="'limitz'.*valid fields"):
+    with pytest.raises(RobotConfigError, match=r"'limitz'.*valid fields"):
         robot_config_from_dict(raw)
 
 
 def test_missing_end_effector_is_named() -> None:
     raw = _raw("talos")
     del raw["end_effectors"]["left_palm"]
-    with pytest.raises(RobotConfigError, match="missing \\['left_palm'\\]"):
+    with pytest.raises(RobotConfigError, match=r"missing \['left_palm'\]"):
         robot_config_from_dict(raw)
 
 
 def test_bad_axis_lists_options() -> None:
     raw = _raw("talos")
     raw["end_effectors"]["left_palm"]["normal_axis"] = "up"
-    with pytest.raises(RobotConfigError, match="normal_axis.*'\\+z'"):
+    with pytest.raises(RobotConfigError, match=r"normal_axis.*'\+z'"):
         robot_config_from_dict(raw)
 
 
 def test_missing_frame_lists_frames(tmp_path: Path) -> None:
     raw = copy.deepcopy(_raw("talos"))
     raw["end_effectors"]["left_palm"]["parent"] = "no_such_link"
-    with pytest.raises(FrameNotFound, match="no_such_link.*gripper_left_base_link"):
+    with pytest.raises(FrameNotFound, match=r"no_such_link.*gripper_left_base_link"):
         RobotModel(robot_config_from_dict(raw))
