@@ -41,11 +41,16 @@ def se3_to_pose(placement: pin.SE3) -> FloatArray:
 def yaw_frame(placement: pin.SE3) -> pin.SE3:
     """Gravity-aligned frame at a placement's origin with the heading (yaw) of its X axis.
 
-    For a contact frame whose X axis is vertical (a palm on a wall facing up or down) the
-    heading of its Z axis is used instead, so the frame is always well defined.
+    For a contact frame whose X axis is vertical (fingers straight up or down a wall) the
+    heading is taken from its Z axis, with the sign that continues the heading of nearby
+    frames tilted toward that pose (``-sign(X_z) Z_xy``), so the frame is always well defined.
     """
-    x_axis = placement.rotation[:, 0]
-    heading = x_axis[:2] if np.linalg.norm(x_axis[:2]) > 1e-6 else -placement.rotation[:2, 2]
+    rotation = placement.rotation
+    x_axis = rotation[:, 0]
+    if np.linalg.norm(x_axis[:2]) > 1e-6:
+        heading = x_axis[:2]
+    else:
+        heading = -np.sign(x_axis[2]) * rotation[:2, 2]
     yaw = float(np.arctan2(heading[1], heading[0]))
     return pin.SE3(rotation_from_rpy(0.0, 0.0, yaw), placement.translation.copy())
 

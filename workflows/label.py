@@ -22,12 +22,10 @@ from pathlib import Path
 from typing import IO, Any
 
 import hydra
-import numpy as np
 from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
 
 from capgen.capture.labeler import CaptureLabeler, CaptureResult, CaptureSettings
-from capgen.errors import CapgenError
 from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.plotting import plot_capture
 from capgen.robot import load_robot
@@ -79,22 +77,12 @@ def label_line(
         except json.JSONDecodeError as e:
             result = CaptureResult(None, f"invalid:line {number}: {e}")
         else:
-            result = _label(labeler, problem, keep_trajectories)
+            result = labeler.label_safely(problem, keep_trajectories=keep_trajectories)
     record: dict[str, Any] = {"line": number}
     if isinstance(problem, dict) and "id" in problem:
         record["id"] = problem["id"]
     record.update(result.to_dict())
     return record, result, problem
-
-
-def _label(labeler: CaptureLabeler, problem: Any, keep_trajectories: bool) -> CaptureResult:
-    if not keep_trajectories:
-        return labeler.label_safely(problem)
-    # label_safely() has no keep_trajectories: same guard, same reasons.
-    try:
-        return labeler.label(problem, keep_trajectories=True)
-    except (CapgenError, ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) as e:
-        return CaptureResult(None, f"error:{type(e).__name__}")
 
 
 def run(cfg: LabelConfig, progress: bool | IO[str] = True) -> LabelSummary:

@@ -176,13 +176,21 @@ class CaptureLabeler:
             motion_result=result if keep_trajectories else None,
         )
 
-    def label_safely(self, problem: CaptureProblem | Mapping[str, Any]) -> CaptureResult:
+    def label_safely(
+        self, problem: CaptureProblem | Mapping[str, Any], keep_trajectories: bool = False
+    ) -> CaptureResult:
         """:meth:`label`, turning any exception into ``captured=None, reason=error:<type>``
         so that one bad sample never kills a batch."""
         t0 = time.perf_counter()
         try:
-            return self.label(problem)
-        except (CapgenError, ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) as e:
+            return self.label(problem, keep_trajectories=keep_trajectories)
+        except (
+            CapgenError,
+            ArithmeticError,
+            ValueError,
+            RuntimeError,
+            np.linalg.LinAlgError,
+        ) as e:
             return CaptureResult(None, f"error:{type(e).__name__}", solve_ms=_ms(t0))
 
 

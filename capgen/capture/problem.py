@@ -48,15 +48,23 @@ def capture_end_effector(motion: CaptureMotion, stance_foot: str) -> str | None:
     }[motion]
 
 
+def _is_number(value: Any) -> bool:
+    """A real number: int, float or a numpy number; not a bool, not text."""
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
+        value, bool | np.bool_
+    )
+
+
 def _vector(raw: Any, field: str, size: int) -> tuple[float, ...]:
+    """``size`` finite numbers, or a :class:`ProblemError` naming ``field``."""
     if isinstance(raw, str | bytes) or not isinstance(raw, Sequence | np.ndarray):
         raise ProblemError(field, f"expected a list of {size} numbers, got {raw!r}")
-    try:
-        values = tuple(float(v) for v in raw)
-    except (TypeError, ValueError) as e:
-        raise ProblemError(field, f"expected {size} numbers, got {raw!r}") from e
-    if len(values) != size:
-        raise ProblemError(field, f"expected {size} numbers, got {len(values)}")
+    items = list(raw)
+    if len(items) != size:
+        raise ProblemError(field, f"expected {size} numbers, got {len(items)}: {raw!r}")
+    if not all(_is_number(v) for v in items):
+        raise ProblemError(field, f"expected {size} numbers (not text or booleans), got {raw!r}")
+    values = tuple(float(v) for v in items)
     if not all(math.isfinite(v) for v in values):
         raise ProblemError(field, f"must be finite, got {list(values)}")
     return values
@@ -85,6 +93,17 @@ class CaptureProblem:
     capture_pose: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if not isinstance(self.motion, CaptureMotion):
+            raise ProblemError("motion", f"'{self.motion}' is not one of {MOTIONS}")
+        for name, size in (
+            ("stance_foot_pose", 6),
+            ("com_position", 3),
+            ("linear_momentum", 3),
+            ("angular_momentum", 3),
+        ):
+            object.__setattr__(self, name, _vector(getattr(self, name), name, size))
+        if self.capture_pose is not None:
+            object.__setattr__(self, "capture_pose", _vector(self.capture_pose, "capture_pose", 6))
         if self.stance_foot not in STANCE_FEET:
             raise ProblemError("stance_foot", f"'{self.stance_foot}' is not one of {STANCE_FEET}")
         if self.motion.is_one_step and self.capture_pose is None:

@@ -2,22 +2,25 @@
 
 Decision variables, all mass-normalised: per knot ``i = 0..N`` the CoM ``r_i`` [m], ``l_i / m``
 [m/s] and ``k_i / m`` [m^2/s]; the corner forces ``f / m`` [m/s^2] of every active contact at
-every knot; then ``N_SLACK`` slacks. Dynamics (semi-implicit Euler) are equality rows:
+every knot; then the slacks. The forces are held constant over each interval and the dynamics
+integrated exactly (zero-order hold), so the knot values are those of a continuous motion:
 
-    l_{i+1} = l_i + dt (m g + F_i),   r_{i+1} = r_i + dt l_{i+1} / m,
-    k_{i+1} = k_i + dt sum_c (p_c - r_i) x f_c,
+    l_{i+1} = l_i + dt (m g + F_i),
+    r_{i+1} = r_i + dt l_i / m + dt^2 / 2 (g + F_i / m),
+    k_{i+1} = k_i + dt [sum_c (p_c - r_i) x f_c - (dt / 2 l_i / m + dt^2 / 6 g) x F_i],
 
-where the bilinear torque is linearised to first order in both ``r`` and ``f`` about the
-previous iterate ``(r_bar, f_bar)``: ``(p - r) x f ~ (p - r_bar) x f + F_bar x (r - r_bar)``
-(summed over corners), inside a trust region ``|r - r_bar|_inf <= delta``. Terminal
-``l_N = k_N = 0`` and their rates are L1-elastic rows: slacks ``s >= |e|`` priced by ``rho``,
-so that a trust region cannot make a capturable problem infeasible; the converged slack decides
-the label. Every row touches one or two knots, so the KKT system is banded and ProxSuite's
-sparse backend solves it in time linear in the horizon.
+the last from integrating ``(p - r(t)) x F`` along the parabola ``r(t)``. Its bilinear terms
+are linearised to first order in every factor about the previous iterate ``(r, l, f)_bar``:
+``(p - r) x f ~ (p - r_bar) x f + F_bar x (r - r_bar)`` and the same for ``l x F``, inside a
+trust region ``|r - r_bar|_inf <= delta``. Terminal ``l_N = k_N = 0`` and their rates are
+L1-elastic rows: slacks ``s >= |e|`` priced by ``rho``, so that a trust region cannot make a
+capturable problem infeasible; the converged slack decides the label. Every row touches one or
+two knots, so the KKT system is banded and sparse solvers take time linear in the horizon.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,10 +28,10 @@ import numpy.typing as npt
 import scipy.sparse as sp
 
 from capgen.geometry import FloatArray, yaw_frame
+from capgen.kinodynamics.centroidal_state import GRAVITY
 from capgen.kinodynamics.contacts import ContactSchedule
 from capgen.kinodynamics.friction import inscribed_pyramid_faces
 
-GRAVITY: FloatArray = np.array([0.0, 0.0, -9.81])
 #: Number of elastic terminal quantities: l_N, k_N, dl_N, dk_N (3 each).
 N_TERMINAL = 12
 # Slacks: the 12 terminal ones, then per knot 1..N one (L-inf) for the angular momentum bounds
@@ -70,7 +73,7 @@ class CentroidalSettings:
     w_linear_momentum: float = 1.0
     w_linear_momentum_rate: float = 0.01
     w_angular_momentum: float = 1.0
-    w_angular_momentum_rate: float = 0.01
+    w_angular_momentum_rate: float = 0.1
     w_force: float = 1e-3
     w_track_com: float = 100.0
     w_track_angular_momentum: float = 100.0
@@ -81,18 +84,39 @@ class CentroidalSettings:
 
 @dataclass(frozen=True)
 class Linearization:
-    """Point ``(r_bar, f_bar)`` about which the torque is linearised (mass-normalised forces)."""
+    """Point ``(r, l, f)_bar`` about which the torque is linearised (mass-normalised)."""
 
     com: FloatArray  # (N+1, 3) [m]
+    linear_momentum: FloatArray  # (N+1, 3) l / m [m/s]
     forces: FloatArray  # (N+1, n_contacts, 4, 3) [m/s^2], zero where inactive
 
 
 @dataclass(frozen=True)
 class CentroidalReference:
-    """Kinematic CoM and angular momentum the dynamics is pulled toward (consensus)."""
+    """Kinematic CoM and angular momentum the dynamics is pulled toward (consensus).
 
-    com: FloatArray  # (N+1, 3) [m]
-    angular_momentum: FloatArray  # (N+1, 3) [kg m^2/s]
+    Attributes:
+        com: (N+1, 3) CoM at the knots [m].
+        angular_momentum: (N+1, 3) [kg m^2/s]: row 0 at knot 0, row ``i + 1`` the mean over
+            interval ``i`` (tracked against ``(k_i + k_{i+1}) / 2``).
+    """
+
+    com: FloatArray
+    angular_momentum: FloatArray
+
+
+@dataclass(frozen=True)
+class TorqueRows:
+    """Linearised joint-torque limits of one knot (the paper's torque constraints).
+
+    ``|bias - G f| <= tau_max`` for the selected joints, ``f`` the knot's corner forces [N] of
+    its active contacts in schedule order, from the whole-body motion of the last iteration.
+    """
+
+    knot: int
+    G: FloatArray  # (n_joints, 12 * n_active) [m]
+    bias: FloatArray  # (n_joints,) [N m]
+    tau_max: FloatArray  # (n_joints,) [N m]
 
 
 @dataclass(frozen=True)
@@ -104,7 +128,8 @@ class VariableLayout:
         blocks: ``(knot, contact)`` of each force block (4 corners x 3), in order.
         force_offset: Index of the first force variable (after the 9 state variables a knot).
         slack_offset: Index of the first slack: 12 terminal ones, then ``N`` for the angular
-            momentum bound and ``N`` for the CoM box (knots 1..N).
+            momentum bound and ``N`` for the CoM box (knots 1..N), ``N`` for joint torques
+            (knots 0..N-1).
         n: Total number of variables.
     """
 
@@ -121,7 +146,7 @@ class VariableLayout:
         blocks = tuple((i, j) for i in range(n_knots) for j in schedule.active_contacts(i))
         force_offset = 9 * n_knots
         slack_offset = force_offset + 12 * len(blocks)
-        n = slack_offset + N_TERMINAL + 2 * (n_knots - 1)
+        n = slack_offset + N_TERMINAL + 3 * (n_knots - 1)
         return cls(n_knots, blocks, force_offset, slack_offset, n)
 
     @property
@@ -136,6 +161,10 @@ class VariableLayout:
     def slack_com_box(self, i: int) -> int:
         """Index of the CoM box slack of knot ``i >= 1``."""
         return self.slack_offset + N_TERMINAL + (self.n_knots - 1) + (i - 1)
+
+    def slack_torque(self, i: int) -> int:
+        """Index of the joint-torque slack of knot ``i < N``."""
+        return self.slack_offset + N_TERMINAL + 2 * (self.n_knots - 1) + i
 
     def com(self, i: int) -> int:
         """Index of ``r_i``."""
@@ -254,20 +283,25 @@ class CentroidalQPBuilder:
             now = np.array([var(i) for i in knots])[:, None] + ax
             eq.add(base + offset + ax, nxt, 1.0)
             eq.add(base + offset + ax, now, -1.0)
-        eq.add(base + 3 + ax, np.array([lay.lin(i + 1) for i in knots])[:, None] + ax, -dt)
+        # r_{i+1} - r_i - dt l_i - dt^2/2 F_i = dt^2/2 g  (forces held over the interval)
+        eq.add(base + 3 + ax, np.array([lay.lin(i) for i in knots])[:, None] + ax, -dt)
         dyn = self.blk_knot < N
         self._dyn_blocks = np.nonzero(dyn)[0]
-        eq.add((9 + 9 * self.blk_knot[dyn])[:, None, None] + ax[None, None, :], self.fidx[dyn], -dt)
+        rows_l = (9 + 9 * self.blk_knot[dyn])[:, None, None] + ax[None, None, :]
+        eq.add(rows_l, self.fidx[dyn], -dt)
+        eq.add(rows_l + 3, self.fidx[dyn], -0.5 * dt * dt)
         self._eq_const = eq
         self.n_eq = 9 + 9 * N
         b = np.zeros(self.n_eq)
         b[9:].reshape(N, 9)[:, 0:3] = dt * GRAVITY
+        b[9:].reshape(N, 9)[:, 3:6] = 0.5 * dt * dt * GRAVITY
         self._b_const = b
         # torque entries (pattern) of the k rows (knots 0..N-1) and of the cost (0..N)
         self._tau_force_rows = (3 * self.blk_knot)[:, None, None, None] + ax[None, None, :, None]
         self._tau_force_cols = self.fidx[:, :, None, :]
         self._tau_com_rows = (3 * np.arange(K))[:, None, None] + ax[None, :, None]
         self._tau_com_cols = (9 * np.arange(K))[:, None, None] + ax[None, None, :]
+        self._tau_lin_cols = self._tau_com_cols + 3
         # --- cost, constant part
         w = settings
         cost = _Triplets()
@@ -288,6 +322,11 @@ class CentroidalQPBuilder:
         self._g_const[slack] += w.terminal_penalty
         self._com_vars = (9 * np.arange(K))[:, None] + ax
         self._ang_vars = ang_vars
+        mean = _Triplets()
+        rows_k = 3 * np.arange(N)[:, None] + ax
+        mean.add(rows_k, ang_vars[:-1], 0.5)
+        mean.add(rows_k, ang_vars[1:], 0.5)
+        self._ang_mean = mean.csc((3 * N, n))
         self._S_last = S[3 * N : 3 * N + 3]
         # --- inequality rows, constant part (friction, bounds) and terminal pattern
         self._ineq_const, self._lo_const, self._up_const = self._constant_inequalities(
@@ -382,20 +421,28 @@ class CentroidalQPBuilder:
         return rows, lows, ups
 
     def _torque_map(self, linearization: Linearization | None) -> tuple[_Triplets, FloatArray]:
-        """Sparse rows ``3i + a`` of the linearised ``dk_i / m = Bf f_i + Br r_i + c_i`` for
-        every knot, and ``c`` (3K,)."""
+        """Sparse rows ``3i + a`` of the linearised torque per unit mass at every knot,
+        ``dk_i / (m dt) = Bf f_i + Br r_i + Bl l_i + c_i``, and ``c`` (3K,)."""
         K = self.layout.n_knots
+        dt = self.schedule.dt
         trip = _Triplets()
         c = np.zeros((K, 3))
         if linearization is None:
             return trip, c.ravel()
-        r_bar = linearization.com
-        levers = self.corners[self.blk_contact] - r_bar[self.blk_knot][:, None, :]  # (B,4,3)
-        trip.add(self._tau_force_rows, self._tau_force_cols, _skew_batch(levers))
+        r_bar, l_bar = linearization.com, linearization.linear_momentum
         f_sum = linearization.forces.sum(axis=(1, 2))  # (K, 3)
-        Br = _skew_batch(f_sum)  # (K, 3, 3)
-        trip.add(self._tau_com_rows, self._tau_com_cols, Br)
-        c = -np.einsum("kab,kb->ka", Br, r_bar)
+        # d/df of sum_c (p_c - r) x f_c - (dt/2 l + dt^2/6 g) x F at the iterate, per corner
+        levers = self.corners[self.blk_contact] - r_bar[self.blk_knot][:, None, :]  # (B,4,3)
+        drift = -(0.5 * dt * l_bar + dt * dt / 6.0 * GRAVITY)  # (K, 3): -(...) x F
+        trip.add(
+            self._tau_force_rows,
+            self._tau_force_cols,
+            _skew_batch(levers + drift[self.blk_knot][:, None, :]),
+        )
+        F_cross = _skew_batch(f_sum)  # (K, 3, 3): F x . = -(. x F)
+        trip.add(self._tau_com_rows, self._tau_com_cols, F_cross)  # from -r x F
+        trip.add(self._tau_com_rows, self._tau_lin_cols, 0.5 * dt * F_cross)  # from -dt/2 l x F
+        c = -np.einsum("kab,kb->ka", F_cross, r_bar) + 0.5 * dt * np.cross(l_bar, f_sum)
         return trip, c.ravel()
 
     def build(
@@ -405,8 +452,10 @@ class CentroidalQPBuilder:
         initial_angular_momentum: FloatArray,
         linearization: Linearization | None = None,
         reference: CentroidalReference | None = None,
+        torque_rows: Sequence[TorqueRows] = (),
     ) -> CentroidalQP:
-        """The QP at one SQP iterate (see :func:`build_centroidal_qp`)."""
+        """The QP at one SQP iterate (see :func:`build_centroidal_qp`); ``torque_rows`` adds
+        joint-torque limits, elastic per knot, in units of the limit."""
         lay, s, mass = self.layout, self.settings, self.mass
         K, N, n = lay.n_knots, lay.n_knots - 1, lay.n
         dt = self.schedule.dt
@@ -436,13 +485,12 @@ class CentroidalQPBuilder:
         if reference is not None:
             diag = np.zeros(n)
             diag[self._com_vars.ravel()] = 2 * s.w_track_com
-            diag[self._ang_vars.ravel()] += 2 * s.w_track_angular_momentum
-            H = H + sp.diags(diag, format="csc")
+            M = self._ang_mean  # interval means of k
+            w_k = 2 * s.w_track_angular_momentum
+            H = H + sp.diags(diag, format="csc") + w_k * (M.T @ M)
             g = g.copy()
             g[self._com_vars.ravel()] -= 2 * s.w_track_com * reference.com.ravel()
-            g[self._ang_vars.ravel()] -= (
-                2 * s.w_track_angular_momentum * reference.angular_momentum.ravel() / mass
-            )
+            g -= w_k * (M.T @ (reference.angular_momentum[1:].ravel() / mass))
         # inequalities: constant rows, terminal dk rows, trust region
         ineq = _Triplets()
         ineq.extend(self._ineq_const)
@@ -466,6 +514,23 @@ class CentroidalQPBuilder:
             count += 3 * N
             lows.append(r_bar - s.trust_region)
             ups.append(r_bar + s.trust_region)
+        for rows in torque_rows:
+            fcols = self.fidx[self.blk_knot == rows.knot].ravel()
+            scale = (mass / rows.tau_max)[:, None]
+            k = len(rows.bias)
+            rr = count + np.arange(k)
+            slack = lay.slack_torque(rows.knot)
+            ratio = rows.bias / rows.tau_max
+            # -(m / tau_max) G z -/+ s within [-1, 1] - bias / tau_max
+            ineq.add(rr[:, None], fcols[None, :], -scale * rows.G)
+            ineq.add(rr, slack, 1.0)
+            lows.append(-1.0 - ratio)
+            ups.append(np.full(k, _INF))
+            ineq.add((rr + k)[:, None], fcols[None, :], -scale * rows.G)
+            ineq.add(rr + k, slack, -1.0)
+            lows.append(np.full(k, -_INF))
+            ups.append(1.0 - ratio)
+            count += 2 * k
         C = ineq.csc((count, n))
         return CentroidalQP(
             sp.csc_matrix(H),

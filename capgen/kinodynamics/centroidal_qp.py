@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,7 @@ from capgen.kinodynamics.centroidal_problem import (
     CentroidalReference,
     CentroidalSettings,
     Linearization,
+    TorqueRows,
     corner_positions,
 )
 from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
@@ -38,6 +40,8 @@ class CentroidalSolution:
         terminal_slack: Largest terminal slack, mass-normalised (m/s, m^2/s, m/s^2, m^2/s^2).
         angular_momentum_excess: Largest excess of ``|k|`` over its bound / m [m^2/s].
         com_box_excess: Largest excess of the CoM over its box above the soles [m].
+        torque_excess: Largest excess of a linearised joint torque over its limit, as a
+            fraction of the limit (0 without torque rows).
         torque_residual: Largest error of the exact bilinear angular-momentum dynamics
             ``|k_{i+1} - k_i - dt sum (p - r_i) x f|`` / (m dt) [m^2/s^2].
         qp_primal_residual: Largest QP constraint violation recomputed here (mass-normalised).
@@ -53,6 +57,7 @@ class CentroidalSolution:
     terminal_slack: float
     angular_momentum_excess: float
     com_box_excess: float
+    torque_excess: float
     torque_residual: float
     qp_primal_residual: float
     iterations: int
@@ -143,18 +148,16 @@ def _trajectory(
     for b, (i, j) in enumerate(lay.blocks):
         forces[i, j] = z[lay.force(b) : lay.force(b) + 12].reshape(4, 3)
     states = z[: lay.force_offset].reshape(lay.n_knots, 9)
-    com = states[:, 0:3]
-    levers = corners[None, :, :, :] - com[:, None, None, :]
-    tau_exact = np.cross(levers, forces).sum(axis=(1, 2))
     traj = CentroidalTrajectory(
         times=schedule.times,
-        com=com.copy(),
+        com=states[:, 0:3].copy(),
         linear_momentum=mass * states[:, 3:6],
         angular_momentum=mass * states[:, 6:9],
         forces=mass * forces,
         corners=corners,
+        mass=mass,
     )
-    return traj, forces, tau_exact
+    return traj, forces, traj.interval_torques() / mass
 
 
 def solve_centroidal(
@@ -169,6 +172,7 @@ def solve_centroidal(
     reference: CentroidalReference | None = None,
     warm_start: CentroidalTrajectory | None = None,
     builder: CentroidalQPBuilder | None = None,
+    torque_rows: Sequence[TorqueRows] = (),
 ) -> CentroidalSolution:
     """Optimise the centroidal motion of a schedule from an initial state.
 
@@ -206,21 +210,24 @@ def solve_centroidal(
                 np.inf,
                 np.inf,
                 np.inf,
+                np.inf,
                 0,
                 build_time,
                 solve_time,
             )
         traj0, forces0, _ = _trajectory(schedule, qp0, z, mass)
-        lin = Linearization(com=traj0.com, forces=forces0)
+        lin = Linearization(
+            com=traj0.com, linear_momentum=traj0.linear_momentum / mass, forces=forces0
+        )
     traj: CentroidalTrajectory | None = None
     converged = False
     iterations = 0
-    slack = k_excess = com_excess = residual = violation = np.inf
+    slack = k_excess = com_excess = torque_excess = residual = violation = np.inf
     status = "not_run"
     for iteration in range(1, settings.max_iterations + 1):
         iterations = iteration
         t0 = time.perf_counter()
-        qp = builder.build(*state0, linearization=lin, reference=reference)
+        qp = builder.build(*state0, linearization=lin, reference=reference, torque_rows=torque_rows)
         t1 = time.perf_counter()
         z, status = workspace.solve(qp)
         solve_time += time.perf_counter() - t1
@@ -233,10 +240,13 @@ def solve_centroidal(
         slack = float(np.max(z[nf : nf + N_TERMINAL]))
         n_bound = qp.layout.n_knots - 1
         k_excess = float(np.max(z[nf + N_TERMINAL : nf + N_TERMINAL + n_bound]))
-        com_excess = float(np.max(z[nf + N_TERMINAL + n_bound :]))
+        com_excess = float(np.max(z[nf + N_TERMINAL + n_bound : nf + N_TERMINAL + 2 * n_bound]))
+        torque_excess = float(np.max(z[nf + N_TERMINAL + 2 * n_bound :]))
         residual = _torque_residual(traj, tau_exact, mass)
         step = float(np.max(np.abs(traj.com - lin.com)))
-        lin = Linearization(com=traj.com, forces=forces)
+        lin = Linearization(
+            com=traj.com, linear_momentum=traj.linear_momentum / mass, forces=forces
+        )
         if step < settings.step_tolerance and residual < settings.torque_residual_tolerance:
             converged = True
             break
@@ -255,6 +265,7 @@ def solve_centroidal(
         slack,
         k_excess,
         com_excess,
+        torque_excess,
         residual,
         violation,
         iterations,
@@ -273,8 +284,7 @@ def _terminal_error(traj: CentroidalTrajectory | None, mass: float) -> float:
     if traj is None:
         return np.inf
     f_sum = traj.forces[-1].sum(axis=(0, 1)) / mass
-    levers = traj.corners - traj.com[-1][None, None, :]
-    tau = np.cross(levers, traj.forces[-1]).sum(axis=(0, 1)) / mass
+    tau = traj.interval_torques()[-1] / mass
     return float(
         max(
             np.max(np.abs(traj.linear_momentum[-1])) / mass,
@@ -286,7 +296,9 @@ def _terminal_error(traj: CentroidalTrajectory | None, mass: float) -> float:
 
 
 def _linearization_of(traj: CentroidalTrajectory, mass: float) -> Linearization:
-    return Linearization(com=traj.com, forces=traj.forces / mass)
+    return Linearization(
+        com=traj.com, linear_momentum=traj.linear_momentum / mass, forces=traj.forces / mass
+    )
 
 
 __all__ = ["N_TERMINAL", "CentroidalSolution", "QPWorkspace", "solve_centroidal"]

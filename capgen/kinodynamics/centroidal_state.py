@@ -8,6 +8,9 @@ import numpy as np
 
 from capgen.geometry import FloatArray
 
+#: Gravity in the world [m/s^2].
+GRAVITY: FloatArray = np.array([0.0, 0.0, -9.81])
+
 
 @dataclass(frozen=True)
 class CentroidalState:
@@ -33,6 +36,7 @@ class CentroidalTrajectory:
         angular_momentum: (N+1, 3) about the CoM [kg m^2/s].
         forces: (N+1, n_contacts, 4, 3) corner forces in the world [N], zero where inactive.
         corners: (n_contacts, 4, 3) corner positions in the world [m].
+        mass: Robot mass [kg].
     """
 
     times: FloatArray
@@ -41,8 +45,18 @@ class CentroidalTrajectory:
     angular_momentum: FloatArray
     forces: FloatArray
     corners: FloatArray
+    mass: float
 
     @property
     def dt(self) -> float:
         """Knot spacing [s]."""
         return float(self.times[1] - self.times[0])
+
+    def interval_torques(self) -> FloatArray:
+        """(N+1, 3) torque about the CoM averaged over each interval [N m], exact for forces
+        held over the interval: ``sum_c (p_c - r_i) x f_c - (dt/2 l_i/m + dt^2/6 g) x F_i``,
+        so that ``k_{i+1} = k_i + dt * torque_i`` (the last row is the rate at the end)."""
+        levers = self.corners[None, :, :, :] - self.com[:, None, None, :]
+        corner_torque = np.cross(levers, self.forces).sum(axis=(1, 2))
+        drift = 0.5 * self.dt * self.linear_momentum / self.mass + self.dt**2 / 6.0 * GRAVITY
+        return np.asarray(corner_torque - np.cross(drift, self.forces.sum(axis=(1, 2))))

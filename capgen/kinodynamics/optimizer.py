@@ -15,16 +15,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from capgen.errors import ProblemError
 from capgen.geometry import FloatArray
 from capgen.kinodynamics.centroidal_problem import (
     CentroidalQPBuilder,
     CentroidalReference,
     CentroidalSettings,
+    TorqueRows,
 )
 from capgen.kinodynamics.centroidal_qp import CentroidalSolution, QPWorkspace, solve_centroidal
 from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
 from capgen.kinodynamics.contacts import ContactSchedule
-from capgen.kinodynamics.inverse_dynamics import joint_torques
+from capgen.kinodynamics.inverse_dynamics import joint_torques, torque_maps
 from capgen.kinodynamics.whole_body import (
     InitialState,
     KinematicsSettings,
@@ -70,6 +72,10 @@ class KinoDynamicSettings:
         tol_consensus_linear: Largest linear momentum mismatch / m [m/s].
         tol_consensus_angular: Largest angular momentum mismatch / m [m^2/s].
         check_torques: Whether the inverse-dynamics torque check runs.
+        torque_constraints: Whether, after the first pass, the dynamics carries the paper's
+            torque limits linearised about the last whole-body motion.
+        torque_row_threshold: Joints whose torque exceeds this fraction of the limit get a
+            row (the others are far from binding) [-].
         early_exit: Stop after the first dynamics pass when it cannot come to rest: later
             passes only change its cost (tracking), never its constraints.
     """
@@ -89,6 +95,8 @@ class KinoDynamicSettings:
     tol_consensus_linear: float = 5e-2
     tol_consensus_angular: float = 2e-2
     check_torques: bool = True
+    torque_constraints: bool = True
+    torque_row_threshold: float = 0.8
     early_exit: bool = True
 
 
@@ -165,6 +173,7 @@ class KinoDynamicOptimizer:
             )
             init = InitialState(q0, v0, 0.0, 0.0, 0.0)
         elif state is not None:
+            _check_finite(state)
             init = self.initial_state(schedule, state)
         else:
             raise ValueError("optimize() needs a centroidal state or both q0 and v0")
@@ -194,6 +203,7 @@ class KinoDynamicOptimizer:
             s.centroidal,
         )
         reference: CentroidalReference | None = None
+        torque_rows: list[TorqueRows] = []
         dyn: CentroidalSolution | None = None
         kin: WholeBodyTrajectory | None = None
         iterations = 0
@@ -211,6 +221,7 @@ class KinoDynamicOptimizer:
                 reference=reference,
                 warm_start=dyn.trajectory if dyn is not None else None,
                 builder=builder,
+                torque_rows=torque_rows,
             )
             t2 = time.perf_counter()
             timings["dynamics"] += t2 - t1
@@ -255,6 +266,10 @@ class KinoDynamicOptimizer:
                 )
             _consensus_residuals(residuals, dyn.trajectory, kin, robot.mass)
             reference = CentroidalReference(kin.com, kin.angular_momentum)
+            if s.torque_constraints:
+                torque_rows = _torque_rows(
+                    robot, schedule, kin, dyn.trajectory, s.torque_row_threshold
+                )
             if iterations >= s.min_iterations and self._consensus(residuals):
                 break
         assert dyn is not None and kin is not None and dyn.trajectory is not None
@@ -281,7 +296,7 @@ class KinoDynamicOptimizer:
             ratio = float(np.max(np.abs(torques) / robot.tau_max[None, :]))
             residuals["torque_ratio"] = ratio
             residuals["base_wrench_residual"] = float(np.max(np.abs(base)))
-            if ratio > 1.0:
+            if not ratio <= 1.0:
                 reason = "torque_limit"
         return self._result(
             reason == "feasible",
@@ -319,7 +334,7 @@ class KinoDynamicOptimizer:
             static = fit_initial_state(
                 robot, held, {}, state, init.q, self.settings.kinematics, com_weight=1e-2
             )
-            if static.contact_error > self.settings.tol_touchdown:
+            if not static.contact_error <= self.settings.tol_touchdown:
                 return None
             is_foot = c.end_effector.endswith("foot")
             # Feet follow their Cartesian path alone; arms also follow the joint-space path to
@@ -363,6 +378,37 @@ class KinoDynamicOptimizer:
         )
 
 
+def _torque_rows(
+    robot: RobotModel,
+    schedule: ContactSchedule,
+    kin: WholeBodyTrajectory,
+    dyn: CentroidalTrajectory,
+    threshold: float,
+) -> list[TorqueRows]:
+    """Linearised torque limits (the paper's) of the joints whose torque along the current
+    motion exceeds ``threshold`` of its limit, knot by knot."""
+    rows = []
+    for m in torque_maps(robot, schedule, kin):
+        f = dyn.forces[m.knot, list(m.contacts)].reshape(-1)
+        ratio = np.abs(m.bias - m.G @ f) / robot.tau_max
+        selected = np.nonzero(ratio > threshold)[0]
+        if selected.size:
+            rows.append(
+                TorqueRows(m.knot, m.G[selected], m.bias[selected], robot.tau_max[selected])
+            )
+    return rows
+
+
+def _check_finite(state: CentroidalState) -> None:
+    for name, value in (
+        ("com_position", state.com),
+        ("linear_momentum", state.linear_momentum),
+        ("angular_momentum", state.angular_momentum),
+    ):
+        if not np.all(np.isfinite(value)):
+            raise ProblemError(f"state.{name}", f"must be finite, got {value}")
+
+
 def _far_from_rest(dyn: CentroidalSolution, settings: CentroidalSettings) -> bool:
     """Whether an unconverged SQP's last iterate misses rest by 10x the tolerance."""
     worst = max(dyn.terminal_slack, dyn.angular_momentum_excess, dyn.com_box_excess)
@@ -373,18 +419,27 @@ def _dynamics_residuals(residuals: dict[str, float], dyn: CentroidalSolution) ->
     residuals["terminal_slack"] = dyn.terminal_slack
     residuals["angular_momentum_excess"] = dyn.angular_momentum_excess
     residuals["com_box_excess_m"] = dyn.com_box_excess
+    residuals["torque_excess"] = dyn.torque_excess
     residuals["torque_residual"] = dyn.torque_residual
     residuals["qp_violation"] = dyn.qp_primal_residual
     residuals["sqp_iterations"] = float(dyn.iterations)
 
 
+def _interval_means(values: FloatArray) -> FloatArray:
+    """Row 0 as is, row ``i + 1`` the mean of knots ``i`` and ``i + 1``."""
+    out = values.copy()
+    out[1:] = 0.5 * (values[:-1] + values[1:])
+    return out
+
+
 def _consensus_residuals(
     residuals: dict[str, float], dyn: CentroidalTrajectory, kin: WholeBodyTrajectory, mass: float
 ) -> None:
+    """CoM at the knots; momenta as interval means (see ``WholeBodyTrajectory``)."""
     residuals["consensus_com_m"] = float(np.max(np.abs(dyn.com - kin.com)))
     residuals["consensus_linear"] = float(
-        np.max(np.abs(dyn.linear_momentum - kin.linear_momentum)) / mass
+        np.max(np.abs(_interval_means(dyn.linear_momentum) - kin.linear_momentum)) / mass
     )
     residuals["consensus_angular"] = float(
-        np.max(np.abs(dyn.angular_momentum - kin.angular_momentum)) / mass
+        np.max(np.abs(_interval_means(dyn.angular_momentum) - kin.angular_momentum)) / mass
     )

@@ -3,8 +3,8 @@
 Two pure steps, each a small damped least-squares or QP problem per knot:
 
 * :func:`fit_initial_state` finds ``(q0, v0)`` that puts the held contacts on their poses, the
-  CoM on ``r0`` and the free end-effectors at their reference placement, then the minimum-norm
-  ``v0`` that keeps the contacts fixed and produces the given momenta.
+  CoM on ``r0`` and the free end-effectors at their reference placement, then the
+  least-kinetic-energy ``v0`` that keeps the contacts fixed and produces the given momenta.
 * :func:`track_centroidal` moves the robot knot by knot: held contacts fixed (hard), the swing
   end-effector along its path to the capture pose at touch-down, the CoM and centroidal momentum
   of the dynamics tracked, joint limits respected (hard, ProxSuite box constraints).
@@ -34,14 +34,23 @@ class KinematicsSettings:
     Attributes:
         ik_max_iterations: Gauss-Newton iterations of the initial-state fit.
         ik_damping: Levenberg-Marquardt damping of that fit [-].
-        w_contact: Weight of held contacts in the initial fit (6D, m and rad).
-        w_com: Weight of the CoM (initial fit and tracking) [1/m^2].
-        w_free: Weight of free end-effectors' reference placement in the initial fit.
-        w_posture: Weight of the reference posture (joints) [1/rad^2].
-        w_swing: Weight of the swing end-effector's path while tracking.
-        w_chain: Weight of the swing chain's joint-space path [1/rad^2].
-        w_momentum: Weight of the centroidal momentum tracking (mass-normalised).
-        w_velocity: Regularisation of joint velocities while tracking [1/(rad/s)^2].
+        ik_step_tolerance: The fit stops when no joint moves more than this [rad].
+        fit_w_contact: Weight of held contacts in the initial fit (6D, m and rad).
+        fit_w_com: Weight of the CoM in the initial fit [1/m^2].
+        fit_w_free: Weight of free end-effectors' reference placement in the initial fit.
+        fit_w_posture: Weight of the reference posture in the initial fit [1/rad^2].
+
+        Tracking terms are rates (errors over the knot spacing), so that their balance does not
+        change with ``dt``:
+
+        w_swing: Swing end-effector toward its path [1/(m/s)^2, 1/(rad/s)^2].
+        w_chain: Swing chain's joints toward their joint-space path [1/(rad/s)^2].
+        w_com: CoM toward the dynamics' CoM [1/(m/s)^2].
+        w_momentum: Centroidal momentum tracking, mass-normalised [1/(m/s)^2, 1/(m^2/s)^2].
+        w_posture: Joints toward the reference posture at ``posture_gain`` [1/(rad/s)^2].
+        w_acceleration: Regularisation of joint accelerations ``(v_{i+1} - v_i) / dt`` while
+            tracking [1/(rad/s^2)^2]: no velocity jumps (they read as torque spikes), with the
+            same effect whatever the knot spacing.
         contact_gain: Fraction of a contact's drift corrected per knot [-].
         posture_gain: Return rate toward the reference posture while tracking [1/s].
         knot_iterations: Gauss-Newton re-linearisations of each knot's velocity QP.
@@ -49,14 +58,17 @@ class KinematicsSettings:
 
     ik_max_iterations: int = 40
     ik_damping: float = 1e-6
-    w_contact: float = 1e3
-    w_com: float = 1e2
-    w_free: float = 1.0
-    w_posture: float = 1e-2
-    w_swing: float = 1e4
-    w_chain: float = 1e2
+    ik_step_tolerance: float = 1e-4
+    fit_w_contact: float = 1e3
+    fit_w_com: float = 1e2
+    fit_w_free: float = 1.0
+    fit_w_posture: float = 1e-2
+    w_swing: float = 1e2
+    w_chain: float = 1.0
+    w_com: float = 100
     w_momentum: float = 1e2
-    w_velocity: float = 1e-3
+    w_posture: float = 1e-2
+    w_acceleration: float = 1e-3
     contact_gain: float = 1.0
     posture_gain: float = 1.0
     knot_iterations: int = 2
@@ -90,8 +102,10 @@ class WholeBodyTrajectory:
         q: (N+1, nq) configurations.
         v: (N+1, nv) velocities (``v[i]`` moves ``q[i-1]`` to ``q[i]``; ``v[0]`` is ``v0``).
         com: (N+1, 3) CoM [m].
-        linear_momentum: (N+1, 3) ``m dc/dt`` [kg m/s].
-        angular_momentum: (N+1, 3) about the CoM [kg m^2/s].
+        linear_momentum: (N+1, 3) [kg m/s]: row 0 at knot 0, row ``i + 1`` the mean over
+            interval ``i``, ``m (c_{i+1} - c_i) / dt``.
+        angular_momentum: (N+1, 3) about the CoM [kg m^2/s]: row 0 at knot 0, row ``i + 1``
+            that of ``v_{i+1}`` at the interval's midpoint configuration.
         contact_error: Largest drift of any held contact (max-norm of its 6D error).
         touchdown_error: 6D error of the swing end-effector at touch-down (0 without swing).
         joint_limit_violation: Largest excursion beyond a joint limit [rad].
@@ -135,13 +149,13 @@ def fit_initial_state(
         state: ``r0`` [m], ``l0`` [kg m/s], ``k0`` [kg m^2/s].
         q_guess: Starting configuration (e.g. the reference posture moved onto the stance).
         settings: Weights and iteration limits.
-        com_weight: Weight of the CoM target instead of ``settings.w_com`` (a small one lets
-            the CoM go where the contacts need it).
+        com_weight: Weight of the CoM target (a small one lets
+            the CoM go where the contacts need it) instead of ``settings.fit_w_com``.
     """
     model, data = robot.model, robot.data
     q = q_guess.copy()
     ee = robot.end_effectors
-    qp = _IK_QPS.setdefault(robot.nv, _VelocityQP(robot.nv))
+    qp = _VelocityQP(robot.nv)  # fresh per fit: no warm start carries over between problems
     for _ in range(settings.ik_max_iterations):
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
@@ -152,20 +166,20 @@ def fit_initial_state(
             fid = ee[name].frame_id
             rows.append(pin.Jlog6(target.actInv(data.oMf[fid])) @ _local_jacobian(model, data, fid))
             errs.append(-_frame_error(model, data, fid, target))
-            weights.append(np.full(6, settings.w_contact))
+            weights.append(np.full(6, settings.fit_w_contact))
         for name, target in free_targets.items():
             fid = ee[name].frame_id
             rows.append(_local_jacobian(model, data, fid))
             errs.append(-_frame_error(model, data, fid, target))
-            weights.append(np.full(6, settings.w_free))
+            weights.append(np.full(6, settings.fit_w_free))
         rows.append(J_com)
         errs.append(com - state.com)
-        weights.append(np.full(3, settings.w_com if com_weight is None else com_weight))
+        weights.append(np.full(3, settings.fit_w_com if com_weight is None else com_weight))
         J_post = np.zeros((robot.nv - 6, robot.nv))
         J_post[:, 6:] = np.eye(robot.nv - 6)
         rows.append(J_post)
         errs.append(q[7:] - robot.q_reference[7:])
-        weights.append(np.full(robot.nv - 6, settings.w_posture))
+        weights.append(np.full(robot.nv - 6, settings.fit_w_posture))
         J = np.vstack(rows)
         e = np.concatenate(errs)
         w = np.concatenate(weights)
@@ -188,7 +202,7 @@ def fit_initial_state(
             break
         q = pin.integrate(model, q, dq)
         q[7:] = np.clip(q[7:], robot.q_lower[7:], robot.q_upper[7:])
-        if np.max(np.abs(dq)) < 1e-6:
+        if np.max(np.abs(dq)) < settings.ik_step_tolerance:
             break
     pin.computeJointJacobians(model, data, q)
     pin.updateFramePlacements(model, data)
@@ -207,18 +221,24 @@ def fit_initial_state(
 def _minimum_norm_velocity(
     robot: RobotModel, q: FloatArray, held: list[str], state: CentroidalState
 ) -> tuple[FloatArray, float]:
-    """Least-norm ``v`` with held contacts still and ``A_g v = (l0, k0)``."""
+    """Least kinetic energy ``v`` (``min v' M v``) with held contacts still and
+    ``A_g v = (l0, k0)``: the velocity an impulse at the CoM leaves (Gauss's principle), not
+    an arbitrary Euclidean least norm that the motion must redistribute at once."""
     model, data = robot.model, robot.data
     pin.computeJointJacobians(model, data, q)
     pin.updateFramePlacements(model, data)
     Ag = pin.computeCentroidalMap(model, data, q)
+    M = pin.crba(model, data, q)
+    M = np.triu(M) + np.triu(M, 1).T
     rows = [_local_jacobian(model, data, robot.end_effectors[n].frame_id) for n in held]
     target = [np.zeros(6) for _ in held]
     rows.append(np.asarray(Ag) / robot.mass)
     target.append(np.concatenate([state.linear_momentum, state.angular_momentum]) / robot.mass)
     J = np.vstack(rows)
     b = np.concatenate(target)
-    v = np.asarray(np.linalg.lstsq(J, b, rcond=None)[0], dtype=float)
+    Minv_Jt = np.linalg.solve(M, J.T)
+    multipliers = np.linalg.lstsq(J @ Minv_Jt, b, rcond=None)[0]
+    v = np.asarray(Minv_Jt @ multipliers, dtype=float)
     return v, float(np.max(np.abs(J @ v - b)))
 
 
@@ -312,10 +332,6 @@ class _VelocityQP:
         return np.array(qp.results.x), ok
 
 
-_VELOCITY_QPS: dict[int, _VelocityQP] = {}
-_IK_QPS: dict[int, _VelocityQP] = {}
-
-
 def track_centroidal(
     robot: RobotModel,
     schedule: ContactSchedule,
@@ -333,7 +349,7 @@ def track_centroidal(
     the predicted ``q_{i+1}`` (Gauss-Newton at position level) ``knot_iterations`` times.
     """
     model, data = robot.model, robot.data
-    qp = _VELOCITY_QPS.setdefault(robot.nv, _VelocityQP(robot.nv))
+    qp = _VelocityQP(robot.nv)  # fresh per motion: labels never depend on the previous one
     dt = schedule.dt
     n_knots = schedule.n_intervals + 1
     qs = np.empty((n_knots, robot.nq))
@@ -345,10 +361,13 @@ def track_centroidal(
         t_now, t_next = i * dt, (i + 1) * dt
         held = [c for c in schedule.contacts if c.is_active(t_now) and c.is_active(t_next)]
         moving = {n: p for n, p in swings.items() if t_now < p.t_end - 1e-9}
-        h_target = (
-            np.concatenate([target.linear_momentum[i + 1], target.angular_momentum[i + 1]])
-            / robot.mass
-        )
+        # the interval's mean momenta: exact for the dynamics' piecewise-constant forces
+        h_target = np.concatenate(
+            [
+                target.linear_momentum[i] + target.linear_momentum[i + 1],
+                target.angular_momentum[i] + target.angular_momentum[i + 1],
+            ]
+        ) / (2.0 * robot.mass)
         v = vs[i].copy()
         for _ in range(settings.knot_iterations):
             q_next = pin.integrate(model, qs[i], v * dt)
@@ -358,6 +377,7 @@ def track_centroidal(
                 qs[i],
                 q_next,
                 v,
+                vs[i],
                 held,
                 moving,
                 t_next,
@@ -396,6 +416,7 @@ def _knot_correction(
     q_now: FloatArray,
     q_next: FloatArray,
     v: FloatArray,
+    v_prev: FloatArray,
     held: list[ContactPhase],
     moving: Mapping[str, SwingPath],
     t_next: float,
@@ -405,7 +426,8 @@ def _knot_correction(
     settings: KinematicsSettings,
 ) -> FloatArray | None:
     """Velocity correction ``dv`` from the task errors and Jacobians at the predicted
-    ``q_next`` (errors in position, so ``J dv dt = err``); ``None`` if its QP failed."""
+    ``q_next``: a position error ``err`` asks for ``J dv = err / dt``. ``None`` if its QP
+    failed."""
     model, data = robot.model, robot.data
     nv = robot.nv
     q_mid = pin.integrate(model, q_now, v * dt / 2)
@@ -414,27 +436,28 @@ def _knot_correction(
     pin.updateFramePlacements(model, data)
     com = pin.centerOfMass(model, data, q_next, False)
     J_com = pin.jacobianCenterOfMass(model, data, q_next, False)
-    H = settings.w_velocity * np.eye(nv)
-    g = settings.w_velocity * v
+    # |(v + dv - v_prev) / dt|^2: smooth joint velocities from knot to knot
+    w_acc = settings.w_acceleration / (dt * dt)
+    H = w_acc * np.eye(nv)
+    g = w_acc * (v - v_prev)
     A_rows, b_rows = [], []
     for c in held:
         fid = robot.end_effectors[c.end_effector].frame_id
-        A_rows.append(_local_jacobian(model, data, fid) * dt)
-        b_rows.append(settings.contact_gain * _frame_error(model, data, fid, c.placement))
+        A_rows.append(_local_jacobian(model, data, fid))
+        b_rows.append(settings.contact_gain * _frame_error(model, data, fid, c.placement) / dt)
     for name, path in moving.items():
         fid = robot.end_effectors[name].frame_id
-        J = _local_jacobian(model, data, fid) * dt
+        J = _local_jacobian(model, data, fid)
         err = _frame_error(model, data, fid, path.at(t_next))
         H += settings.w_swing * J.T @ J
-        g -= settings.w_swing * J.T @ err
-        # chain joints along their joint-space path: dt (v + dv) = q_path - q_now
+        g -= settings.w_swing * J.T @ (err / dt)
+        # chain joints along their joint-space path: v + dv = (q_path - q_now) / dt
         if path.chain_v:
             iv, iq = list(path.chain_v), list(path.chain_q)
-            H[iv, iv] += settings.w_chain * dt * dt
-            g[iv] -= settings.w_chain * dt * (path.chain_at(t_next) - q_now[iq] - dt * v[iv])
-    J = J_com * dt
-    H += settings.w_com * J.T @ J
-    g -= settings.w_com * J.T @ (com_target - com)
+            H[iv, iv] += settings.w_chain
+            g[iv] -= settings.w_chain * ((path.chain_at(t_next) - q_now[iq]) / dt - v[iv])
+    H += settings.w_com * J_com.T @ J_com
+    g -= settings.w_com * J_com.T @ ((com_target - com) / dt)
     # momentum of the new velocity: Ag (v + dv) = h
     H += settings.w_momentum * Ag.T @ Ag
     g -= settings.w_momentum * Ag.T @ (h_target - Ag @ v)
@@ -468,11 +491,11 @@ def _failed(
 def _centroidal_of(
     robot: RobotModel, qs: FloatArray, vs: FloatArray, dt: float
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """CoM and centroidal momenta of a knot trajectory, discretised as the dynamics is.
+    """CoM at the knots and centroidal momenta over the intervals.
 
-    The dynamics integrates ``r_{i+1} = r_i + dt l_{i+1} / m``, so the kinematic linear
-    momentum is ``m (c_{i+1} - c_i) / dt``; the angular momentum of ``v_{i+1}`` is taken at the
-    interval's midpoint configuration. Knot 0 uses ``A_g(q_0) v_0``.
+    Row ``i + 1`` of the momenta is the mean over interval ``i``: ``m (c_{i+1} - c_i) / dt``
+    and the angular momentum of ``v_{i+1}`` at the midpoint configuration, to be compared with
+    the dynamics' ``(h_i + h_{i+1}) / 2``. Row 0 is ``A_g(q_0) v_0``.
     """
     model, data = robot.model, robot.data
     coms = np.empty((len(qs), 3))

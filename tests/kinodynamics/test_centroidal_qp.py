@@ -91,7 +91,11 @@ def test_solution_obeys_exact_dynamics_and_friction(backend: str) -> None:
         total = f[i].sum(axis=0)
         torque = sum(np.cross(corners[c] - r[i], f[i, c]) for c in range(4))
         assert np.allclose(lin[i + 1], lin[i] + dt * (weight + total), atol=1e-4)
-        assert np.allclose(r[i + 1], r[i] + dt * lin[i + 1] / MASS, atol=1e-6)
+        # forces held over the interval, dynamics integrated exactly (zero-order hold)
+        accel = GRAVITY + total / MASS
+        assert np.allclose(r[i + 1], r[i] + dt * lin[i] / MASS + dt**2 / 2 * accel, atol=1e-6)
+        drift = dt / 2 * lin[i] / MASS + dt**2 / 6 * GRAVITY  # mean CoM travel beyond r_i
+        torque = torque - np.cross(drift, total)
         assert np.allclose(ang[i + 1], ang[i] + dt * torque, atol=5e-3 * MASS * dt)
     # friction: tangential force within mu of the normal force, in the contact frame
     rot = rotation_from_rpy(*pose[3:])

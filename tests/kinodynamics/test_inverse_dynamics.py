@@ -1,0 +1,111 @@
+"""Joint torques of a standing robot against statics recomputed with Pinocchio."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from capgen.kinodynamics.centroidal_state import CentroidalState
+from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
+from capgen.kinodynamics.inverse_dynamics import joint_torques
+from capgen.kinodynamics.optimizer import KinoDynamicOptimizer, KinoDynamicResult
+from capgen.robot import RobotModel
+
+FOOT = (0.0, 0.085, 0.0, 0.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def standing(talos: RobotModel) -> tuple[ContactSchedule, KinoDynamicResult]:
+    ee = talos.config.end_effectors["left_foot"]
+    schedule = ContactSchedule(
+        (ContactPhase("left_foot", FOOT, 0.0, math.inf, ee.half_length, ee.half_width),), 1.5, 0.1
+    )
+    state = CentroidalState(np.array([0.0, 0.085, 0.86]), np.zeros(3), np.zeros(3))
+    result = KinoDynamicOptimizer(talos).optimize(schedule, state)
+    assert result.feasible, result.reason
+    return schedule, result
+
+
+def _model_with_corner_frames(robot: RobotModel, name: str) -> tuple[pin.Model, list[int]]:
+    """A copy of the model with one frame at each corner of an end-effector's patch."""
+    model = pin.Model(robot.model)
+    ee = robot.end_effectors[name]
+    contact = model.frames[ee.frame_id]
+    ids = []
+    for k, corner in enumerate(ee.corners_in_contact):
+        placement = contact.placement * pin.SE3(np.eye(3), corner)
+        ids.append(
+            model.addFrame(
+                pin.Frame(
+                    f"{name}_corner_{k}",
+                    contact.parentJoint,
+                    ee.frame_id,
+                    placement,
+                    pin.FrameType.OP_FRAME,
+                )
+            )
+        )
+    return model, ids
+
+
+def test_standing_torques_are_gravity_minus_the_contact_forces(
+    talos: RobotModel, standing: tuple[ContactSchedule, KinoDynamicResult]
+) -> None:
+    """tau = g(q) - sum_corners J_corner(q)' f_corner, with point Jacobians of frames placed
+    at the corners (not the contact-frame wrench the implementation sums)."""
+    schedule, result = standing
+    assert result.whole_body is not None and result.centroidal is not None
+    torques, _ = joint_torques(talos, schedule, result.whole_body, result.centroidal)
+    assert result.torques is not None and np.allclose(torques, result.torques)
+    model, corner_ids = _model_with_corner_frames(talos, "left_foot")
+    data = model.createData()
+    forces = result.centroidal.forces[:, 0]  # (N+1, 4, 3) world frame [N]
+    assert np.abs(forces[:, :, 2].sum(axis=1) - talos.mass * 9.81).max() < 0.02 * talos.mass * 9.81
+    for i in range(schedule.n_intervals):
+        q = result.whole_body.q[i]
+        tau = np.array(pin.computeGeneralizedGravity(model, data, q))
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        for fid, f in zip(corner_ids, forces[i], strict=True):
+            J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            tau -= J[:3].T @ f
+        assert np.allclose(torques[i], tau[6:], atol=2.0), (i, np.abs(torques[i] - tau[6:]).max())
+
+
+def test_standing_base_residual_is_small(
+    talos: RobotModel, standing: tuple[ContactSchedule, KinoDynamicResult]
+) -> None:
+    """Standing still, the contact forces carry the robot: the floating-base rows of
+    ``RNEA - J' f`` are a small fraction of the weight."""
+    schedule, result = standing
+    assert result.whole_body is not None and result.centroidal is not None
+    _, base = joint_torques(talos, schedule, result.whole_body, result.centroidal)
+    assert base.shape == (schedule.n_intervals, 6)
+    weight = talos.mass * 9.81
+    assert np.abs(base[:, :3]).max() < 0.05 * weight  # [N]
+    assert np.abs(base[:, 3:]).max() < 0.05 * weight * 0.1  # [N m], 5 % of m g at 10 cm
+    assert result.residuals["base_wrench_residual"] == pytest.approx(np.abs(base).max())
+
+
+@pytest.mark.parametrize("velocity", [[0.2, 0.0, 0.0], [0.3, 0.2, 0.0], [0.0, 0.2, 0.0]])
+def test_peak_torque_converges_as_the_knot_spacing_halves(
+    talos: RobotModel, velocity: list[float]
+) -> None:
+    """The torque a motion needs is a property of the motion, not of the grid: halving ``dt``
+    moves the peak torque ratio of a captured zero-step by a few percent at most."""
+    ee = talos.config.end_effectors["left_foot"]
+    stance = ContactPhase("left_foot", FOOT, 0.0, math.inf, ee.half_length, ee.half_width)
+    state = CentroidalState(
+        np.array([0.0, 0.085, 0.86]), talos.mass * np.array(velocity), np.zeros(3)
+    )
+    optimizer = KinoDynamicOptimizer(talos)
+    peaks = []
+    for dt in (0.1, 0.05):
+        result = optimizer.optimize(ContactSchedule((stance,), 1.5, dt), state)
+        assert result.torques is not None, (dt, result.reason)
+        ratio = np.abs(result.torques) / talos.tau_max
+        peaks.append(float(ratio.max()))
+    assert abs(peaks[1] - peaks[0]) < 0.05, peaks
