@@ -60,6 +60,7 @@ class CentroidalSettings:
         w_track_com: Consensus cost on |r - r_kin|^2 [1/m^2].
         w_track_angular_momentum: Consensus cost on |(k - k_kin)/m|^2.
         terminal_penalty: Price of one unit of terminal slack (L1, mass-normalised).
+        slack_quadratic: Quadratic weight on every slack, beside the L1 price.
         terminal_tolerance: Largest terminal slack still counted as "at rest".
         qp_eps_abs: Absolute tolerance of the QP solver.
     """
@@ -78,6 +79,7 @@ class CentroidalSettings:
     w_track_com: float = 100.0
     w_track_angular_momentum: float = 100.0
     terminal_penalty: float = 1e3
+    slack_quadratic: float = 10.0
     terminal_tolerance: float = 1e-3
     qp_eps_abs: float = 1e-7
 
@@ -312,7 +314,10 @@ class CentroidalQPBuilder:
         fvars = self.fidx.ravel()
         cost.add(fvars, fvars, 2 * w.w_force)
         slack = np.arange(lay.slack_offset, n)
-        cost.add(slack, slack, 1e-6)
+        # a quadratic on the slacks next to their L1 price keeps the penalty exact (a slack
+        # stays 0 while its multiplier is below the price) and stopped PIQP's stalls at the
+        # iteration limit on one-step problems (a near-LP block is degenerate for it)
+        cost.add(slack, slack, settings.slack_quadratic)
         self._H_const = cost.csc((n, n))
         sum_f = _Triplets()
         sum_f.add((3 * self.blk_knot)[:, None, None] + ax[None, None, :], self.fidx, 1.0)

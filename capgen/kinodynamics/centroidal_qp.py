@@ -79,7 +79,7 @@ class QPWorkspace:
         eps_abs: Absolute tolerance on primal and dual residuals (mass-normalised units).
     """
 
-    def __init__(self, backend: str = "piqp", eps_abs: float = 1e-7) -> None:
+    def __init__(self, backend: str = "piqp", eps_abs: float = 1e-6) -> None:
         if backend not in QP_BACKENDS:
             raise ValueError(f"qp backend '{backend}' is not one of {QP_BACKENDS}")
         self.backend = backend
@@ -92,20 +92,25 @@ class QPWorkspace:
         return self._solve_proxsuite(qp)
 
     def _solve_piqp(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
-        solver = piqp.SparseSolver()
-        solver.settings.eps_abs = self.eps_abs
-        solver.settings.eps_rel = 1e-9
-        solver.settings.max_iter = 500
-        solver.settings.verbose = False
-        # The condensed KKT variant converged in ~25 iterations on palm problems where the
-        # plain sparse LDLT stalled at the iteration limit.
-        solver.settings.kkt_solver = piqp.KKTSolver.sparse_ldlt_cond
         lower = np.where(qp.lower <= -1e19, -np.inf, qp.lower)
         upper = np.where(qp.upper >= 1e19, np.inf, qp.upper)
-        solver.setup(qp.H, qp.g, qp.A, qp.b, qp.C, lower, upper)
-        status = solver.solve()
-        x = np.array(solver.result.x)
-        return x, ("solved" if status == piqp.PIQP_SOLVED else str(status.name))
+        # The plain sparse LDLT is the faster KKT solver here; on some palm-contact problems it
+        # stalled at the iteration limit, where the condensed variant converged in ~25.
+        x, status = np.zeros(qp.H.shape[0]), "not_run"
+        for kkt in (piqp.KKTSolver.sparse_ldlt, piqp.KKTSolver.sparse_ldlt_cond):
+            solver = piqp.SparseSolver()
+            solver.settings.eps_abs = self.eps_abs
+            solver.settings.eps_rel = 1e-9
+            solver.settings.max_iter = 200
+            solver.settings.verbose = False
+            solver.settings.kkt_solver = kkt
+            solver.setup(qp.H, qp.g, qp.A, qp.b, qp.C, lower, upper)
+            result = solver.solve()
+            x = np.array(solver.result.x)
+            if result == piqp.PIQP_SOLVED:
+                return x, "solved"
+            status = str(result.name)
+        return x, status
 
     def _solve_proxsuite(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
         solver = proxsuite.proxqp.sparse.QP(qp.H.shape[0], qp.A.shape[0], qp.C.shape[0])
