@@ -252,7 +252,12 @@ def solve_centroidal(
         lin = Linearization(
             com=traj.com, linear_momentum=traj.linear_momentum / mass, forces=forces
         )
-        if step < settings.step_tolerance and residual < settings.torque_residual_tolerance:
+        exact = residual < settings.torque_residual_tolerance and violation < 1e-4
+        # Converged: the step vanished. Also done: an iterate that obeys the exact dynamics and
+        # comes to rest within every bound is a capture whatever the next step would improve
+        # (the label needs feasibility; only a claim of infeasibility needs convergence).
+        feasible_now = exact and max(slack, k_excess, com_excess) <= settings.terminal_tolerance
+        if exact and (step < settings.step_tolerance or feasible_now):
             converged = True
             break
     if status != "solved":

@@ -193,4 +193,7 @@ def test_a_nan_problem_does_not_change_later_labels(talos: RobotModel) -> None:
         optimizer.optimize(_stance(talos), _state([math.nan, 0.085, 0.86], [0, 0, 0]))
     after = optimizer.optimize(_stance(talos), good, keep_trajectories=False)
     assert (before.feasible, before.reason) == (after.feasible, after.reason)
-    assert before.residuals == after.residuals
+    # equal up to the last bits (multi-threaded BLAS may sum in another order)
+    assert before.residuals.keys() == after.residuals.keys()
+    for key, value in before.residuals.items():
+        assert after.residuals[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
