@@ -129,6 +129,37 @@ class KinoDynamicResult:
     torques: FloatArray | None = None
 
 
+@dataclass
+class _Run:
+    """What one optimisation has gathered so far."""
+
+    keep_trajectories: bool
+    iterations: int = 0
+    residuals: dict[str, float] = field(default_factory=dict)
+    timings: dict[str, float] = field(
+        default_factory=lambda: {"initial": 0.0, "dynamics": 0.0, "kinematics": 0.0, "torques": 0.0}
+    )
+    dyn: CentroidalSolution | None = None
+    kin: WholeBodyTrajectory | None = None
+    torques: FloatArray | None = None
+
+    def result(self, feasible: bool, reason: str) -> KinoDynamicResult:
+        keep = self.keep_trajectories
+        return KinoDynamicResult(
+            feasible,
+            reason,
+            self.iterations,
+            self.residuals,
+            self.timings,
+            centroidal=self.dyn.trajectory if (keep and self.dyn is not None) else None,
+            whole_body=self.kin if keep else None,
+            torques=self.torques if keep else None,
+        )
+
+    def reject(self, reason: str) -> KinoDynamicResult:
+        return self.result(False, reason)
+
+
 class KinoDynamicOptimizer:
     """Kino-dynamic optimiser of one robot; holds the QP workspace of its worker."""
 
@@ -165,156 +196,142 @@ class KinoDynamicOptimizer:
         """Optimise a motion for ``schedule`` from a centroidal ``state`` or a whole-body
         ``(q0, v0)`` (angular momentum may be non-zero); see the module docstring."""
         s = self.settings
-        robot = self.robot
-        timings = {"initial": 0.0, "dynamics": 0.0, "kinematics": 0.0, "torques": 0.0}
+        run = _Run(keep_trajectories)
         t0 = time.perf_counter()
-        if q0 is not None and v0 is not None:
-            pin.computeCentroidalMomentum(robot.model, robot.data, q0, v0)
-            state = CentroidalState(
-                np.array(robot.data.com[0]),
-                np.array(robot.data.hg.linear),
-                np.array(robot.data.hg.angular),
-            )
-            init = InitialState(q0, v0, 0.0, 0.0, 0.0)
-        elif state is not None:
-            _check_finite(state)
-            init = self.initial_state(schedule, state)
-        else:
-            raise ValueError("optimize() needs a centroidal state or both q0 and v0")
-        timings["initial"] = time.perf_counter() - t0
-        residuals: dict[str, float] = {
-            "initial_com_m": init.com_error,
-            "initial_contact": init.contact_error,
-            "initial_momentum": init.momentum_error,
-        }
-        if (
-            init.com_error > s.tol_initial_com
-            or init.contact_error > s.tol_initial_contact
-            or init.momentum_error > s.tol_initial_momentum
+        state, init = self._start(schedule, state, q0, v0)
+        run.timings["initial"] = time.perf_counter() - t0
+        run.residuals.update(
+            initial_com_m=init.com_error,
+            initial_contact=init.contact_error,
+            initial_momentum=init.momentum_error,
+        )
+        # every check reads "not within", so that a NaN fails it
+        if not (
+            init.com_error <= s.tol_initial_com
+            and init.contact_error <= s.tol_initial_contact
+            and init.momentum_error <= s.tol_initial_momentum
         ):
-            return KinoDynamicResult(False, "initial_state_unreachable", 0, residuals, timings)
+            return run.reject("initial_state_unreachable")
         swings = self._swing_paths(schedule, init, state)
         if swings is None:
-            residuals["touchdown_error"] = np.inf
-            return KinoDynamicResult(False, "kinematics_unreachable", 0, residuals, timings)
+            run.residuals["touchdown_error"] = np.inf
+            return run.reject("kinematics_unreachable")
+        early = self._iterate(schedule, state, init, swings, run)
+        if early is not None:
+            return run.reject(early)
+        return self._verdict(schedule, run)
+
+    def _start(
+        self,
+        schedule: ContactSchedule,
+        state: CentroidalState | None,
+        q0: FloatArray | None,
+        v0: FloatArray | None,
+    ) -> tuple[CentroidalState, InitialState]:
+        """The centroidal state and the whole-body initial state of a run."""
+        robot = self.robot
+        if q0 is not None and v0 is not None:
+            pin.computeCentroidalMomentum(robot.model, robot.data, q0, v0)
+            hg = robot.data.hg
+            state = CentroidalState(
+                np.array(robot.data.com[0]), np.array(hg.linear), np.array(hg.angular)
+            )
+            return state, InitialState(q0, v0, 0.0, 0.0, 0.0)
+        if state is None:
+            raise ValueError("optimize() needs a centroidal state or both q0 and v0")
+        _check_finite(state)
+        return state, self.initial_state(schedule, state)
+
+    def _iterate(
+        self,
+        schedule: ContactSchedule,
+        state: CentroidalState,
+        init: InitialState,
+        swings: dict[str, SwingPath],
+        run: _Run,
+    ) -> str | None:
+        """Dynamics <-> kinematics iterations; the reason of an early rejection, else None
+        (the last dynamics and kinematics are left in ``run``)."""
+        s, robot = self.settings, self.robot
         limits = robot.config.limits
-        builder = CentroidalQPBuilder(
-            schedule,
-            robot.mass,
+        bounds = (
             np.array(limits.angular_momentum_max),
             np.array(limits.com_lower_in_foot),
             np.array(limits.com_upper_in_foot),
-            s.centroidal,
         )
+        builder = CentroidalQPBuilder(schedule, robot.mass, *bounds, s.centroidal)
         reference: CentroidalReference | None = None
         torque_rows: list[TorqueRows] = []
-        dyn: CentroidalSolution | None = None
-        kin: WholeBodyTrajectory | None = None
-        iterations = 0
-        for iterations in range(1, s.max_iterations + 1):
+        for iteration in range(1, s.max_iterations + 1):
+            run.iterations = iteration
             t1 = time.perf_counter()
             dyn = solve_centroidal(
-                schedule,
-                robot.mass,
-                state,
-                np.array(limits.angular_momentum_max),
-                np.array(limits.com_lower_in_foot),
-                np.array(limits.com_upper_in_foot),
-                s.centroidal,
-                self.workspace,
+                schedule, robot.mass, state, *bounds, s.centroidal, self.workspace,
                 reference=reference,
-                warm_start=dyn.trajectory if dyn is not None else None,
-                builder=builder,
-                torque_rows=torque_rows,
-            )
+                warm_start=run.dyn.trajectory if run.dyn is not None else None,
+                builder=builder, torque_rows=torque_rows,
+            )  # fmt: skip
             t2 = time.perf_counter()
-            timings["dynamics"] += t2 - t1
-            _dynamics_residuals(residuals, dyn)
+            run.timings["dynamics"] += t2 - t1
+            run.dyn = dyn
+            _dynamics_residuals(run.residuals, dyn)
             if not dyn.found or dyn.trajectory is None:
                 # No converged motion: none was found that comes to rest. If the last iterate
                 # is still far from rest it is counted infeasible, else unresolved.
-                reason = (
-                    "dynamics_infeasible"
-                    if _far_from_rest(dyn, s.centroidal)
-                    else "dynamics_not_converged"
-                )
-                return self._result(
-                    False, reason, iterations, residuals, timings, dyn, kin, None, keep_trajectories
-                )
+                far = _far_from_rest(dyn, s.centroidal)
+                return "dynamics_infeasible" if far else "dynamics_not_converged"
             if not dyn.at_rest and s.early_exit:
-                return self._result(
-                    False,
-                    "dynamics_infeasible",
-                    iterations,
-                    residuals,
-                    timings,
-                    dyn,
-                    kin,
-                    None,
-                    keep_trajectories,
-                )
+                return "dynamics_infeasible"
             kin = track_centroidal(robot, schedule, dyn.trajectory, init, swings, s.kinematics)
-            timings["kinematics"] += time.perf_counter() - t2
+            run.timings["kinematics"] += time.perf_counter() - t2
+            run.kin = kin
             if not np.isfinite(kin.contact_error):
-                residuals["contact_error"] = kin.contact_error
-                return self._result(
-                    False,
-                    "kinematics_unreachable",
-                    iterations,
-                    residuals,
-                    timings,
-                    dyn,
-                    kin,
-                    None,
-                    keep_trajectories,
-                )
-            _consensus_residuals(residuals, dyn.trajectory, kin, robot.mass)
+                run.residuals["contact_error"] = kin.contact_error
+                return "kinematics_unreachable"
+            _consensus_residuals(run.residuals, dyn.trajectory, kin, robot.mass)
             reference = CentroidalReference(kin.com, kin.angular_momentum)
             if s.torque_constraints:
                 torque_rows = _torque_rows(
                     robot, schedule, kin, dyn.trajectory, s.torque_row_threshold
                 )
-            if iterations >= s.min_iterations and (
-                self._consensus(residuals) or not self._consensus(residuals, s.consensus_slack)
+            if iteration >= s.min_iterations and (
+                self._consensus(run.residuals)
+                or not self._consensus(run.residuals, s.consensus_slack)
             ):
                 break  # agreed, or too far apart for more iterations to close the gap
+        return None
+
+    def _verdict(self, schedule: ContactSchedule, run: _Run) -> KinoDynamicResult:
+        """Every check on the last iteration, in the order of ``REASONS``."""
+        s, robot = self.settings, self.robot
+        dyn, kin = run.dyn, run.kin
         assert dyn is not None and kin is not None and dyn.trajectory is not None
-        residuals["contact_error"] = kin.contact_error
-        residuals["touchdown_error"] = kin.touchdown_error
-        residuals["joint_limit_violation_rad"] = kin.joint_limit_violation
+        run.residuals.update(
+            contact_error=kin.contact_error,
+            touchdown_error=kin.touchdown_error,
+            joint_limit_violation_rad=kin.joint_limit_violation,
+        )
         if not dyn.at_rest:
-            reason = "dynamics_infeasible"
-        elif (
-            kin.contact_error > s.tol_contact
-            or kin.touchdown_error > s.tol_touchdown
-            or kin.joint_limit_violation > s.tol_joint_limit
+            return run.reject("dynamics_infeasible")
+        if not (
+            kin.contact_error <= s.tol_contact
+            and kin.touchdown_error <= s.tol_touchdown
+            and kin.joint_limit_violation <= s.tol_joint_limit
         ):
-            reason = "kinematics_unreachable"
-        elif not self._consensus(residuals):
-            reason = "no_consensus"
-        else:
-            reason = "feasible"
-        torques = None
-        if s.check_torques and reason == "feasible":
+            return run.reject("kinematics_unreachable")
+        if not self._consensus(run.residuals):
+            return run.reject("no_consensus")
+        if s.check_torques:
             t3 = time.perf_counter()
             torques, base = joint_torques(robot, schedule, kin, dyn.trajectory)
-            timings["torques"] = time.perf_counter() - t3
+            run.timings["torques"] = time.perf_counter() - t3
             ratio = float(np.max(np.abs(torques) / robot.tau_max[None, :]))
-            residuals["torque_ratio"] = ratio
-            residuals["base_wrench_residual"] = float(np.max(np.abs(base)))
+            run.residuals["torque_ratio"] = ratio
+            run.residuals["base_wrench_residual"] = float(np.max(np.abs(base)))
+            run.torques = torques
             if not ratio <= 1.0:
-                reason = "torque_limit"
-        return self._result(
-            reason == "feasible",
-            reason,
-            iterations,
-            residuals,
-            timings,
-            dyn,
-            kin,
-            torques,
-            keep_trajectories,
-        )
+                return run.reject("torque_limit")
+        return run.result(True, "feasible")
 
     def _consensus(self, residuals: dict[str, float], factor: float = 1.0) -> bool:
         """Dynamics and kinematics agree within ``factor`` times the tolerances."""
@@ -360,29 +377,6 @@ class KinoDynamicOptimizer:
                 chain_q,
             )
         return paths
-
-    @staticmethod
-    def _result(
-        feasible: bool,
-        reason: str,
-        iterations: int,
-        residuals: dict[str, float],
-        timings: dict[str, float],
-        dyn: CentroidalSolution | None,
-        kin: WholeBodyTrajectory | None,
-        torques: FloatArray | None,
-        keep: bool,
-    ) -> KinoDynamicResult:
-        return KinoDynamicResult(
-            feasible,
-            reason,
-            iterations,
-            residuals,
-            timings,
-            centroidal=dyn.trajectory if (keep and dyn is not None) else None,
-            whole_body=kin if keep else None,
-            torques=torques if keep else None,
-        )
 
 
 def _torque_rows(
