@@ -77,7 +77,7 @@ class CentroidalSettings:
     w_angular_momentum_rate: float = 0.1
     w_force: float = 1e-3
     w_track_com: float = 100.0
-    w_track_angular_momentum: float = 100.0
+    w_track_angular_momentum: float = 1000.0
     terminal_penalty: float = 1e3
     slack_quadratic: float = 10.0
     terminal_tolerance: float = 1e-3

@@ -64,9 +64,9 @@ class KinematicsSettings:
     fit_w_free: float = 1.0
     fit_w_posture: float = 1e-2
     w_swing: float = 1e2
-    w_chain: float = 1.0
+    w_chain: float = 0.1
     w_com: float = 100
-    w_momentum: float = 1e2
+    w_momentum: float = 1e3
     w_posture: float = 1e-2
     w_acceleration: float = 1e-3
     contact_gain: float = 1.0
