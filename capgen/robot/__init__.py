@@ -5,6 +5,7 @@ from capgen.robot.robot_config import (
     EndEffectorConfig,
     RobotConfig,
     RobotLimits,
+    RobotReach,
     load_robot_config,
     robot_config_from_dict,
 )
@@ -17,6 +18,7 @@ __all__ = [
     "RobotConfig",
     "RobotLimits",
     "RobotModel",
+    "RobotReach",
     "example_robot_data_dir",
     "load_robot",
     "load_robot_config",

@@ -79,6 +79,28 @@ class RobotLimits:
 
 
 @dataclass(frozen=True)
+class RobotReach:
+    """What the robot can reach, measured with its kinematics by ``cap-reach``.
+
+    Attributes:
+        com_lower_in_foot, com_upper_in_foot: Box of CoM positions one standing sole can hold
+            (statically, kinematics only), in the sole's heading frame [m]; the optimiser's own
+            bound is ``limits``, this one is for sampling.
+        foot_forward: Interval of the free sole's forward offset from the standing sole, in the
+            standing sole's heading frame, that a static stance reaches [m].
+        foot_lateral: Interval of its lateral offset toward the free side [m].
+        palm_distance: Interval of palm contact distances from the shoulder that the arm
+            reaches along a fan of rays [m].
+    """
+
+    com_lower_in_foot: tuple[float, float, float]
+    com_upper_in_foot: tuple[float, float, float]
+    foot_forward: tuple[float, float]
+    foot_lateral: tuple[float, float]
+    palm_distance: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """A humanoid as the labeler sees it.
 
@@ -91,6 +113,7 @@ class RobotConfig:
         end_effectors: The four contact end-effectors by role (see ``END_EFFECTOR_NAMES``).
         limits: Limits the optimiser respects.
         swing_clearance: Height the free foot is lifted above its reference placement [m].
+        reach: Measured reach (``cap-reach``), or ``None`` before it was measured.
     """
 
     name: str
@@ -101,6 +124,7 @@ class RobotConfig:
     posture: Mapping[str, float] = field(default_factory=dict)
     limits: RobotLimits = field(default_factory=RobotLimits)
     swing_clearance: float = 0.05
+    reach: RobotReach | None = None
 
     def __post_init__(self) -> None:
         missing = [n for n in END_EFFECTOR_NAMES if n not in self.end_effectors]
@@ -153,6 +177,7 @@ def robot_config_from_dict(raw: Mapping[str, Any]) -> RobotConfig:
         "end_effectors",
         "limits",
         "swing_clearance",
+        "reach",
     }
     unknown = sorted(set(raw) - known)
     if unknown:
@@ -210,6 +235,37 @@ def robot_config_from_dict(raw: Mapping[str, Any]) -> RobotConfig:
         end_effectors=ees,
         limits=limits,
         swing_clearance=float(raw.get("swing_clearance", 0.05)),
+        reach=_reach_from_dict(raw.get("reach")),
+    )
+
+
+def _interval(value: Any, field_name: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError) as e:
+        raise RobotConfigError(field_name, f"expected [low, high] in metres, got {value!r}") from e
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+        raise RobotConfigError(field_name, f"expected finite low <= high, got {value!r}")
+    return (lo, hi)
+
+
+def _reach_from_dict(raw: Any) -> RobotReach | None:
+    if raw is None:
+        return None
+    intervals = {"foot_forward", "foot_lateral", "palm_distance"}
+    boxes = {"com_lower_in_foot", "com_upper_in_foot"}
+    fields = intervals | boxes
+    values = dict(raw)
+    unknown = sorted(set(values) - fields)
+    if unknown:
+        raise RobotConfigError(f"reach.{unknown[0]}", f"unknown field; valid: {sorted(fields)}")
+    missing = sorted(fields - set(values))
+    if missing:
+        raise RobotConfigError(f"reach.{missing[0]}", "is required (run cap-reach)")
+    return RobotReach(
+        com_lower_in_foot=_as_triple(values["com_lower_in_foot"], "reach.com_lower_in_foot"),
+        com_upper_in_foot=_as_triple(values["com_upper_in_foot"], "reach.com_upper_in_foot"),
+        **{k: _interval(values[k], f"reach.{k}") for k in sorted(intervals)},
     )
 
 
