@@ -1,0 +1,123 @@
+"""Sampling: determinism per seed, independent shards, every problem valid and inside its ranges."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from capgen.capture.problem import CaptureMotion, CaptureProblem
+from capgen.features import rotations_from_rpy
+from capgen.projection import arm_model, heading_frame
+from capgen.robot import RobotModel
+from capgen.sampling import SamplingConfig, SamplingConfigError, sample_problems, shard_seeds
+
+N = 200
+
+
+@pytest.fixture(scope="module")
+def sampled(talos: RobotModel) -> dict[CaptureMotion, list[CaptureProblem]]:
+    """``N`` problems per motion from one seed each."""
+    return {
+        m: sample_problems(talos, m, N, np.random.default_rng(s))
+        for m, s in zip(CaptureMotion, shard_seeds(5, 4), strict=True)
+    }
+
+
+def _tilt_deg(poses: np.ndarray) -> np.ndarray:
+    """Angle of each pose's Z axis from world Z [deg]."""
+    return np.degrees(np.arccos(np.clip(rotations_from_rpy(poses[:, 3:])[:, 2, 2], -1, 1)))
+
+
+def test_same_seed_same_problems_and_shards_differ(talos: RobotModel) -> None:
+    seeds = shard_seeds(42, 3)
+    assert len(seeds) == 3
+    again = shard_seeds(42, 3)
+    for motion in (CaptureMotion.ZERO_STEP, CaptureMotion.ONE_STEP_PALM_SAME):
+        a = sample_problems(talos, motion, 5, np.random.default_rng(seeds[0]))
+        b = sample_problems(talos, motion, 5, np.random.default_rng(again[0]))
+        c = sample_problems(talos, motion, 5, np.random.default_rng(seeds[1]))
+        assert a == b
+        assert sample_problems(talos, motion.value, 5, np.random.default_rng(seeds[0])) == a
+        assert all(p.com_position != q.com_position for p, q in zip(a, c, strict=True))
+
+
+def test_problems_are_valid_and_of_their_motion(
+    sampled: dict[CaptureMotion, list[CaptureProblem]],
+) -> None:
+    for motion, problems in sampled.items():
+        assert len(problems) == N
+        assert all(CaptureProblem.from_dict(p.to_dict()) == p for p in problems)
+        assert all(p.motion is motion for p in problems)
+        assert all((p.capture_pose is not None) == motion.is_one_step for p in problems)
+        share_left = np.mean([p.stance_foot == "left" for p in problems])
+        assert 0.35 < share_left < 0.65
+
+
+def test_stance_com_and_momentum_inside_ranges(
+    talos: RobotModel, sampled: dict[CaptureMotion, list[CaptureProblem]]
+) -> None:
+    cfg = SamplingConfig()
+    limits = talos.config.limits
+    lower = np.array(limits.com_lower_in_foot) * [cfg.com_xy_scale, cfg.com_xy_scale, 1.0]
+    upper = np.array(limits.com_upper_in_foot) * [cfg.com_xy_scale, cfg.com_xy_scale, 1.0]
+    for problems in sampled.values():
+        stance = np.array([p.stance_foot_pose for p in problems])
+        assert _tilt_deg(stance).max() <= cfg.stance_tilt_max_deg + 1e-9
+        assert _tilt_deg(stance).max() > 0.8 * cfg.stance_tilt_max_deg
+        for p in problems:
+            frame = heading_frame(p.stance_foot_pose)
+            com = frame.rotation.T @ (np.array(p.com_position) - frame.translation)
+            com[1] *= 1.0 if p.stance_foot == "left" else -1.0  # the box is the left foot's
+            assert np.all(com >= lower - 1e-9) and np.all(com <= upper + 1e-9)
+        momentum = np.array([p.linear_momentum for p in problems])
+        magnitude = np.linalg.norm(momentum, axis=1)
+        assert magnitude.max() <= talos.mass * cfg.momentum_per_mass_max_mps
+        assert magnitude.max() > 0.9 * talos.mass
+        elevation = np.degrees(np.arcsin(momentum[:, 2] / magnitude))
+        assert np.abs(elevation).max() <= cfg.momentum_elevation_max_deg + 1e-9
+
+
+def test_foot_captures_on_the_free_side_within_depth_and_tilt(
+    sampled: dict[CaptureMotion, list[CaptureProblem]],
+) -> None:
+    cfg = SamplingConfig()
+    for p in sampled[CaptureMotion.ONE_STEP_FOOT]:
+        assert p.capture_pose is not None
+        frame = heading_frame(p.stance_foot_pose)
+        local = frame.rotation.T @ (np.array(p.capture_pose[:3]) - frame.translation)
+        lateral = local[1] if p.stance_foot == "right" else -local[1]
+        assert 0.15 - 1e-9 <= lateral <= 0.45 + 1e-9
+        assert -0.3 - 1e-9 <= local[0] <= 0.5 + 1e-9
+        assert abs(local[2]) <= cfg.foot_depth_max_m + 1e-9
+    poses = np.array([p.capture_pose for p in sampled[CaptureMotion.ONE_STEP_FOOT]])
+    assert _tilt_deg(poses).max() <= cfg.capture_tilt_max_deg + 1e-9
+
+
+@pytest.mark.parametrize(
+    "motion", [CaptureMotion.ONE_STEP_PALM_SAME, CaptureMotion.ONE_STEP_PALM_OPPOSITE]
+)
+def test_palm_captures_on_walls_within_reach(
+    talos: RobotModel, sampled: dict[CaptureMotion, list[CaptureProblem]], motion: CaptureMotion
+) -> None:
+    cfg = SamplingConfig()
+    for p in sampled[motion]:
+        assert p.capture_pose is not None
+        same = motion is CaptureMotion.ONE_STEP_PALM_SAME
+        side = p.stance_foot if same else ("right" if p.stance_foot == "left" else "left")
+        arm = arm_model(talos, f"{side}_palm")
+        shoulder = arm.shoulder_in_world(p.stance_foot_pose, p.com_position)
+        to_palm = np.array(p.capture_pose[:3]) - shoulder
+        assert cfg.palm_depth_min_m - 1e-9 <= np.linalg.norm(to_palm) <= arm.reach_m + 1e-9
+        R = rotations_from_rpy(np.array([p.capture_pose[3:]]))[0]
+        assert R[:, 2] @ to_palm < 0.0  # the normal faces the shoulder
+        assert abs(R[2, 2]) <= np.sin(np.radians(cfg.capture_tilt_max_deg)) + 1e-9  # a wall
+        frame = heading_frame(p.stance_foot_pose)
+        lateral = (frame.rotation.T @ to_palm)[1]
+        assert lateral * (1.0 if side == "left" else -1.0) >= -1e-9  # on the arm's side
+
+
+def test_config_checks_its_ranges() -> None:
+    with pytest.raises(SamplingConfigError, match="'stance_tilt_max_deg': must be in"):
+        SamplingConfig(stance_tilt_max_deg=120.0)
+    with pytest.raises(SamplingConfigError, match="'com_xy_scale'"):
+        SamplingConfig(com_xy_scale=0.0)
