@@ -43,3 +43,19 @@ class ProblemError(CapgenError):
     def __init__(self, field: str, message: str) -> None:
         self.field = field
         super().__init__(f"{field}: {message}")
+
+
+class SurfaceError(CapgenError):
+    """A surface polygon is malformed (too few vertices, not planar, not convex, bad tag)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        super().__init__(f"surface {field}: {message}")
+
+
+class SamplingConfigError(CapgenError):
+    """A sampling configuration field is out of range."""
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        super().__init__(f"sampling config field '{field}': {message}")

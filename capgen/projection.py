@@ -29,7 +29,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from capgen.errors import CapgenError, ProblemError
+from capgen.errors import ProblemError, SurfaceError
 from capgen.geometry import FloatArray, pose_to_se3, yaw_frame
 from capgen.robot.robot_model import RobotModel
 
@@ -43,14 +43,6 @@ SIDES: tuple[str, ...] = ("left", "right")
 _WORLD_Z = np.array([0.0, 0.0, 1.0])
 #: Signs of a rectangular patch's corners along its X and Y axes.
 _CORNER_SIGNS: tuple[tuple[int, int], ...] = ((1, 1), (1, -1), (-1, -1), (-1, 1))
-
-
-class SurfaceError(CapgenError):
-    """A surface polygon is malformed (too few vertices, not planar, not convex, bad tag)."""
-
-    def __init__(self, field: str, message: str) -> None:
-        self.field = field
-        super().__init__(f"surface {field}: {message}")
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from capgen.capture.problem import CaptureMotion, CaptureProblem, capture_end_effector
-from capgen.errors import CapgenError
+from capgen.errors import SamplingConfigError
 from capgen.geometry import MIRROR_Y, FloatArray
 from capgen.projection import (
     ArmModel,
@@ -42,14 +42,6 @@ from capgen.projection import (
     tilted_normal,
 )
 from capgen.robot.robot_model import RobotModel
-
-
-class SamplingConfigError(CapgenError):
-    """A :class:`SamplingConfig` field is out of range."""
-
-    def __init__(self, field: str, message: str) -> None:
-        self.field = field
-        super().__init__(f"sampling config field '{field}': {message}")
 
 
 @dataclass(frozen=True)
