@@ -13,7 +13,7 @@ from Python it may also be a robot name or a path to a robot YAML file (see
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -83,3 +83,105 @@ def register_configs() -> None:
 register_configs()
 
 __all__ = ["CONF_DIR", "DemoConfig", "LabelConfig", "register_configs", "robot_config_of"]
+
+
+# --- Generation (cap-generate, cap-validate) -------------------------------------------------
+
+
+@dataclass
+class RayConfig:
+    """Where the Ray tasks run.
+
+    Attributes:
+        address: ``null`` starts Ray in this process with ``num_cpus``; ``auto`` joins the
+            cluster of this node; ``ray://host:10001`` goes through Ray Client.
+        num_cpus: CPUs of an in-process Ray (``null``: all of this machine's).
+    """
+
+    address: str | None = None
+    num_cpus: int | None = None
+
+
+@dataclass
+class MlflowConfig:
+    """Where the generation run is tracked.
+
+    Attributes:
+        tracking_uri: MLflow tracking URI; ``null``: ``sqlite:///<cwd>/mlruns/mlflow.db``
+            (absolute), artifacts beside it in ``mlruns/artifacts``.
+        experiment: Experiment name.
+        run_name: Run name (``null``: ``generate-<motion>-<seed>``).
+    """
+
+    tracking_uri: str | None = None
+    experiment: str = "capgen"
+    run_name: str | None = None
+
+
+@dataclass
+class GenerateConfig:
+    """Configuration of ``cap-generate``.
+
+    Attributes:
+        motion: Capture motion (``zero_step``, ``one_step_foot``, ``one_step_palm_same``,
+            ``one_step_palm_opposite``) or ``all`` for the four.
+        samples: Samples per motion [-].
+        seed: Root seed [-].
+        shard_size: Samples per shard, one Ray task each [-].
+        out: Dataset folder; shards go to ``<out>/<motion>/``.
+        robot: Robot config: a mapping (Hydra group ``robot``), a name or a YAML path.
+        qp_backend: QP solver of the centroidal problems, ``piqp`` or ``proxsuite``.
+        dt: Knot spacing of the optimiser [s].
+        max_in_flight: Ray tasks in flight at most (``null``: twice the cluster's CPUs).
+        progress: Show the progress bar.
+        ray: Ray settings.
+        mlflow: MLflow settings.
+    """
+
+    motion: str = "zero_step"
+    samples: int = 1000
+    seed: int = 0
+    shard_size: int = 200
+    out: str = "data/generated"
+    robot: Any = "talos"
+    qp_backend: str = "piqp"
+    dt: float = 0.1  # [s]
+    max_in_flight: int | None = None
+    progress: bool = True
+    ray: RayConfig = field(default_factory=RayConfig)
+    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
+
+
+@dataclass
+class ValidateConfig:
+    """Configuration of ``cap-validate``.
+
+    Attributes:
+        out: Dataset folder (``<out>/<motion>/_manifest.json``) or one motion folder.
+        repair: Regenerate exactly the bad shards (config from the manifests).
+        progress: Show the progress bar while repairing.
+        ray: Ray settings of a repair.
+    """
+
+    out: str = MISSING
+    repair: bool = False
+    progress: bool = True
+    ray: RayConfig = field(default_factory=RayConfig)
+
+
+def register_generation_configs() -> None:
+    """Register ``generate_schema`` and ``validate_schema`` (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="generate_schema", node=GenerateConfig)
+    cs.store(name="validate_schema", node=ValidateConfig)
+
+
+register_generation_configs()
+
+__all__ += [
+    "GenerateConfig",
+    "MlflowConfig",
+    "RayConfig",
+    "ValidateConfig",
+    "register_generation_configs",
+]

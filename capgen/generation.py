@@ -1,0 +1,706 @@
+"""Labelled datasets on Ray: shards of hundreds of samples, deterministic, resumable.
+
+The logic is pure and runs without Ray: :func:`label_shard` samples a shard's problems with
+its own :class:`numpy.random.SeedSequence`, labels each one and returns an Arrow table. Ray
+stays thin: one remote task per shard calls :func:`run_shard` (label, then
+:func:`capgen.shards.write_shard_atomic`), so a task that Ray re-runs after a worker died
+writes the same shard again. The driver :func:`generate` plans the shards, keeps those whose
+final file already validates (a rerun after a killed driver finishes only the missing ones),
+removes stale temporary files, bounds the tasks in flight with ``ray.wait``, shows one
+progress bar and writes each motion's ``_manifest.json`` (atomically; ``complete: false``
+while shards are missing).
+
+Determinism: the samples and labels of a shard depend only on the config (hashed by
+:func:`config_hash`) and the shard index, never on which worker ran it or in what order;
+workers run with one BLAS/OpenMP thread so that floating point sums are the same everywhere.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.metadata
+import json
+import subprocess
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import ray
+from tqdm import tqdm
+
+from capgen import shards
+from capgen.capture.labeler import CaptureLabeler, CaptureResult, CaptureSettings
+from capgen.capture.problem import MOTIONS, CaptureMotion, CaptureProblem
+from capgen.errors import CapgenError
+from capgen.robot import RobotConfig, RobotModel, load_robot
+
+#: Environment of every generation task: one thread per worker process (one core each,
+#: and bitwise reproducible BLAS reductions).
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Ray re-runs a shard whose worker process died this many times (system failures only:
+#: an exception in our code is a bug and fails the run).
+MAX_RETRIES = 3
+
+
+class GenerationError(CapgenError):
+    """A generation cannot go ahead as configured (the message says what to change)."""
+
+
+@dataclass(frozen=True)
+class Sampler:
+    """Where problems come from (default: :mod:`capgen.sampling`).
+
+    Attributes:
+        sample_problems: ``(robot, motion, n, rng) -> n problems``.
+        shard_seeds: ``(seed, n_shards) -> SeedSequence per shard``.
+        name: Identifies the sampler in the config hash.
+    """
+
+    sample_problems: Callable[[RobotModel, str, int, np.random.Generator], Sequence[CaptureProblem]]
+    shard_seeds: Callable[[int, int], Sequence[np.random.SeedSequence]]
+    name: str
+
+
+@dataclass(frozen=True)
+class Featuriser:
+    """The network inputs stored with each problem (default: :mod:`capgen.features`).
+
+    Attributes:
+        feature_names: ``motion -> column names``.
+        problem_features: ``problems -> (n, d)`` array, columns in ``feature_names`` order.
+        schema_version: Version of the feature layout (stored in every shard).
+        name: Identifies the featuriser in the config hash.
+    """
+
+    feature_names: Callable[[str], Sequence[str]]
+    problem_features: Callable[[Sequence[CaptureProblem]], np.ndarray]
+    schema_version: str
+    name: str
+
+
+def default_sampler() -> Sampler:
+    """:mod:`capgen.sampling` (imported here, so this module works before it exists)."""
+    sampling = importlib.import_module("capgen.sampling")
+    defaults = getattr(sampling, "SamplingConfig", None)
+    config = json.dumps(asdict(defaults()), sort_keys=True) if defaults is not None else ""
+    # The name carries the sampling ranges, so the config hash changes with them.
+    return Sampler(sampling.sample_problems, sampling.shard_seeds, f"capgen.sampling{config}")
+
+
+def _feature_names_of(motion: str) -> tuple[str, ...]:
+    features = importlib.import_module("capgen.features")
+    return tuple(features.feature_names(CaptureMotion(motion)))
+
+
+def _problem_features(problems: Sequence[CaptureProblem]) -> np.ndarray:
+    features = importlib.import_module("capgen.features")
+    return np.asarray(features.problem_features(problems), dtype=float)
+
+
+def default_featuriser() -> Featuriser:
+    """:mod:`capgen.features` (imported here, like :func:`default_sampler`)."""
+    features = importlib.import_module("capgen.features")
+    return Featuriser(
+        _feature_names_of,
+        _problem_features,
+        str(features.FEATURE_SCHEMA_VERSION),
+        "capgen.features",
+    )
+
+
+@dataclass(frozen=True)
+class GenerationSettings:
+    """Everything that decides the samples and labels of one motion's dataset.
+
+    Attributes:
+        motion: One of :data:`capgen.capture.problem.MOTIONS`.
+        samples: Number of samples [-].
+        seed: Root seed; shard ``i`` samples with ``shard_seeds(seed, n)[i]``.
+        robot: Robot config.
+        shard_size: Samples per shard (one Ray task each) [-].
+        capture: Labeler settings.
+    """
+
+    motion: str
+    samples: int
+    seed: int
+    robot: RobotConfig
+    shard_size: int = 200
+    capture: CaptureSettings = field(default_factory=CaptureSettings)
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTIONS:
+            raise GenerationError(f"motion: '{self.motion}' is not one of {MOTIONS} (or 'all')")
+        for name in ("samples", "shard_size"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise GenerationError(
+                    f"{name}: expected an integer >= 1, got {getattr(self, name)!r}"
+                )
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise GenerationError(f"seed: expected an integer >= 0, got {self.seed!r}")
+
+    @property
+    def n_shards(self) -> int:
+        """Number of shards; all hold ``shard_size`` samples but the last."""
+        return -(-self.samples // self.shard_size)
+
+
+def config_hash(settings: GenerationSettings, sampler: Sampler, featuriser: Featuriser) -> str:
+    """SHA-256 of the canonical JSON of what decides the samples and labels.
+
+    Motion, seed, sample and shard counts, the full robot config and labeler settings, the
+    sampler, the feature layout and the shard layout; not where the data goes, nor Ray or
+    MLflow settings (they change no label).
+    """
+    payload = {
+        "settings": asdict(settings),
+        "sampler": sampler.name,
+        "features": [featuriser.name, featuriser.schema_version],
+        "shard_schema_version": shards.SHARD_SCHEMA_VERSION,
+    }
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def code_version() -> str:
+    """Package version plus the git commit (``+dirty`` with local changes) when in a checkout."""
+    try:
+        version = importlib.metadata.version("capture-planner")
+    except importlib.metadata.PackageNotFoundError:
+        version = "unknown"
+    repo = Path(__file__).resolve().parents[1]
+    if not (repo / ".git").exists():
+        return version
+    try:
+        described = subprocess.run(
+            ["git", "-C", str(repo), "describe", "--always", "--dirty", "--abbrev=12"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return version
+    return f"{version}+git.{described}"
+
+
+@dataclass(frozen=True)
+class ShardSpec:
+    """One unit of work: a shard of one motion.
+
+    Attributes:
+        motion: Capture motion.
+        index: Shard index (0-based).
+        rows: Samples in the shard.
+        seed: Root seed of the dataset (part of every ``sample_id``).
+        seed_sequence: The shard's own seed.
+        config_hash: :func:`config_hash` of the dataset.
+        code_version: :func:`code_version` of the driver.
+        robot: Robot name.
+        feature_schema_version: Feature layout version.
+    """
+
+    motion: str
+    index: int
+    rows: int
+    seed: int
+    seed_sequence: np.random.SeedSequence
+    config_hash: str
+    code_version: str
+    robot: str
+    feature_schema_version: str
+
+    @property
+    def file_name(self) -> str:
+        """File name of the shard."""
+        return shards.shard_name(self.index)
+
+    @property
+    def ids(self) -> list[str]:
+        """``sample_id`` of each row."""
+        return shards.sample_ids(self.motion, self.seed, self.index, self.rows)
+
+    def metadata(self) -> dict[str, str]:
+        """Parquet file metadata of the shard."""
+        return {
+            shards.META_SCHEMA_VERSION: shards.SHARD_SCHEMA_VERSION,
+            shards.META_FEATURE_SCHEMA_VERSION: self.feature_schema_version,
+            shards.META_CONFIG_HASH: self.config_hash,
+            shards.META_CODE_VERSION: self.code_version,
+            shards.META_ROBOT: self.robot,
+            shards.META_MOTION: self.motion,
+            shards.META_SHARD: str(self.index),
+        }
+
+
+def plan_shards(
+    settings: GenerationSettings,
+    sampler: Sampler,
+    featuriser: Featuriser,
+    code: str,
+) -> list[ShardSpec]:
+    """The shards of one motion's dataset, in order."""
+    seeds = list(sampler.shard_seeds(settings.seed, settings.n_shards))
+    if len(seeds) != settings.n_shards:
+        raise GenerationError(f"shard_seeds gave {len(seeds)} seeds for {settings.n_shards} shards")
+    digest = config_hash(settings, sampler, featuriser)
+    return [
+        ShardSpec(
+            motion=settings.motion,
+            index=i,
+            rows=min(settings.shard_size, settings.samples - i * settings.shard_size),
+            seed=settings.seed,
+            seed_sequence=seeds[i],
+            config_hash=digest,
+            code_version=code,
+            robot=settings.robot.name,
+            feature_schema_version=featuriser.schema_version,
+        )
+        for i in range(settings.n_shards)
+    ]
+
+
+def label_shard(
+    spec: ShardSpec,
+    labeler: CaptureLabeler,
+    sampler: Sampler,
+    featuriser: Featuriser,
+) -> pa.Table:
+    """Sample, label and tabulate one shard (pure: no Ray, no files).
+
+    A labeler exception on one sample becomes that sample's row with ``captured`` null and
+    reason ``error:<type>``; the shard goes on.
+    """
+    rng = np.random.default_rng(spec.seed_sequence)
+    problems = list(sampler.sample_problems(labeler.robot, spec.motion, spec.rows, rng))
+    if len(problems) != spec.rows:
+        raise GenerationError(f"sampler gave {len(problems)} problems, {spec.rows} asked")
+    results = [_label_one(labeler, problem) for problem in problems]
+    names = tuple(featuriser.feature_names(spec.motion))
+    features = np.asarray(featuriser.problem_features(problems), dtype=float).reshape(spec.rows, -1)
+    schema = shards.shard_schema(spec.motion, names)
+    return shards.build_shard_table(
+        schema, names, spec.ids, problems, features, results, spec.metadata()
+    )
+
+
+def _label_one(labeler: CaptureLabeler, problem: CaptureProblem) -> CaptureResult:
+    """``label_safely``, and also its escapes: any exception of one sample is that sample's
+    label (``error:<type>``), never the end of a shard of hundreds."""
+    t0 = time.perf_counter()
+    try:
+        return labeler.label_safely(problem)
+    except Exception as e:  # a bug on one sample is data about that sample
+        return CaptureResult(None, f"error:{type(e).__name__}", solve_ms=_ms(t0))
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+@dataclass(frozen=True)
+class ShardRecord:
+    """What the manifest records of a finished shard.
+
+    Attributes:
+        index: Shard index.
+        file: File name in the motion folder.
+        rows: Rows.
+        sha256: SHA-256 of the file.
+        captured: Rows labelled ``True``.
+        not_captured: Rows labelled ``False``.
+        unlabelled: Rows with ``captured`` null.
+        node_id: Ray node that computed it (``None`` if unknown).
+        seconds: Wall time of the task [s] (``None`` when not computed by this run).
+    """
+
+    index: int
+    file: str
+    rows: int
+    sha256: str
+    captured: int
+    not_captured: int
+    unlabelled: int
+    node_id: str | None = None
+    seconds: float | None = None
+
+
+def _record_of(path: Path, index: int, node_id: str | None, seconds: float | None) -> ShardRecord:
+    captured = pq.read_table(path, columns=["captured"]).column(0).to_pylist()
+    return ShardRecord(
+        index=index,
+        file=path.name,
+        rows=len(captured),
+        sha256=shards.file_sha256(path),
+        captured=sum(1 for c in captured if c is True),
+        not_captured=sum(1 for c in captured if c is False),
+        unlabelled=sum(1 for c in captured if c is None),
+        node_id=node_id,
+        seconds=seconds,
+    )
+
+
+_WORKER_LABELERS: dict[str, CaptureLabeler] = {}
+
+
+def worker_labeler(settings: GenerationSettings) -> CaptureLabeler:
+    """The labeler of a robot and labeler settings, built once per process (robot model and
+    QP workspaces included) and reused by every shard that process runs."""
+    key = repr((settings.robot, settings.capture))
+    if key not in _WORKER_LABELERS:
+        _WORKER_LABELERS[key] = CaptureLabeler(load_robot(settings.robot), settings.capture)
+    return _WORKER_LABELERS[key]
+
+
+def run_shard(
+    spec: ShardSpec,
+    motion_dir: str,
+    settings: GenerationSettings,
+    sampler: Sampler,
+    featuriser: Featuriser,
+) -> ShardRecord:
+    """Label one shard and write it atomically to ``motion_dir`` (the body of a Ray task)."""
+    t0 = time.perf_counter()
+    table = label_shard(spec, worker_labeler(settings), sampler, featuriser)
+    written = shards.write_shard_atomic(table, Path(motion_dir) / spec.file_name)
+    node = ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
+    captured = table.column("captured").to_pylist()
+    return ShardRecord(
+        index=spec.index,
+        file=spec.file_name,
+        rows=written.rows,
+        sha256=written.sha256,
+        captured=sum(1 for c in captured if c is True),
+        not_captured=sum(1 for c in captured if c is False),
+        unlabelled=sum(1 for c in captured if c is None),
+        node_id=node,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+_shard_task = ray.remote(max_retries=MAX_RETRIES)(run_shard)
+
+
+@dataclass(frozen=True)
+class MotionSummary:
+    """Outcome of one motion's dataset.
+
+    Attributes:
+        motion: Capture motion.
+        motion_dir: Its folder.
+        config_hash: Its config hash.
+        manifest: Path of ``_manifest.json``.
+        computed: Shard indices computed by this run.
+        skipped: Shard indices whose valid file was already there.
+        removed_temporaries: Stale ``.tmp-*`` files removed at start.
+        rows: Total rows.
+        captured: Rows labelled ``True``.
+        not_captured: Rows labelled ``False``.
+        unlabelled: Rows with ``captured`` null.
+    """
+
+    motion: str
+    motion_dir: Path
+    config_hash: str
+    manifest: Path
+    computed: tuple[int, ...]
+    skipped: tuple[int, ...]
+    removed_temporaries: tuple[Path, ...]
+    rows: int
+    captured: int
+    not_captured: int
+    unlabelled: int
+
+    @property
+    def captured_fraction(self) -> float:
+        """Captured among the labelled rows (``nan`` if none) [-]."""
+        labelled = self.captured + self.not_captured
+        return self.captured / labelled if labelled else float("nan")
+
+
+@dataclass(frozen=True)
+class GenerationSummary:
+    """Outcome of :func:`generate`.
+
+    Attributes:
+        motions: One summary per motion.
+        code_version: Code version recorded in the shards.
+        seconds: Wall time of the whole run [s].
+        computed_samples: Samples labelled by this run (skipped shards excluded).
+    """
+
+    motions: tuple[MotionSummary, ...]
+    code_version: str
+    seconds: float
+    computed_samples: int
+
+    @property
+    def samples_per_s(self) -> float:
+        """Throughput of this run [samples/s]."""
+        return self.computed_samples / self.seconds if self.seconds > 0 else 0.0
+
+
+@dataclass
+class _MotionPlan:
+    settings: GenerationSettings
+    motion_dir: Path
+    config_hash: str
+    columns: list[dict[str, Any]]
+    specs: list[ShardSpec]
+    previous: dict[int, Mapping[str, Any]]
+    removed: list[Path]
+    records: dict[int, ShardRecord] = field(default_factory=dict)
+    skipped: list[int] = field(default_factory=list)
+
+
+def generate(
+    settings: Sequence[GenerationSettings],
+    out_dir: Path | str,
+    *,
+    sampler: Sampler | None = None,
+    featuriser: Featuriser | None = None,
+    max_in_flight: int | None = None,
+    progress: bool = True,
+    manifest_extra: Mapping[str, Any] | None = None,
+) -> GenerationSummary:
+    """Generate (or finish) the datasets ``out_dir/<motion>/`` of ``settings`` on Ray.
+
+    Ray must be initialised (local or cluster); with several nodes ``out_dir`` must be on a
+    filesystem that every node sees at the same path.
+
+    Args:
+        settings: One entry per motion (distinct motions).
+        out_dir: Dataset folder.
+        sampler: Defaults to :func:`default_sampler`.
+        featuriser: Defaults to :func:`default_featuriser`.
+        max_in_flight: Tasks submitted at once; default twice the cluster's CPUs.
+        progress: Show a progress bar (samples, rate, ETA) on stderr.
+        manifest_extra: JSON-ready entries added to every manifest (e.g. the CLI config).
+
+    Raises:
+        GenerationError: ``out_dir/<motion>`` holds a dataset of another config.
+    """
+    if not ray.is_initialized():
+        raise GenerationError("generate: Ray is not initialised; call ray.init(...) first")
+    motions = [s.motion for s in settings]
+    if len(set(motions)) != len(motions):
+        raise GenerationError(f"settings: each motion at most once, got {motions}")
+    sampler = sampler or default_sampler()
+    featuriser = featuriser or default_featuriser()
+    t0 = time.perf_counter()
+    code = code_version()
+    out = Path(out_dir)
+    extra = dict(manifest_extra or {})
+    plans = [_prepare(s, out, sampler, featuriser, code, extra) for s in settings]
+    computed = _run(plans, sampler, featuriser, max_in_flight, progress)
+    summaries = tuple(_finish(plan, code, extra) for plan in plans)
+    return GenerationSummary(summaries, code, time.perf_counter() - t0, computed)
+
+
+def _prepare(
+    settings: GenerationSettings,
+    out: Path,
+    sampler: Sampler,
+    featuriser: Featuriser,
+    code: str,
+    extra: Mapping[str, Any],
+) -> _MotionPlan:
+    """Plan a motion: clean stale temporaries, check the folder's config, keep valid shards."""
+    motion_dir = out / settings.motion
+    motion_dir.mkdir(parents=True, exist_ok=True)
+    removed = shards.remove_stale_temporaries(motion_dir)
+    specs = plan_shards(settings, sampler, featuriser, code)
+    digest = specs[0].config_hash
+    previous = _previous_manifest(motion_dir, digest)
+    names = tuple(featuriser.feature_names(settings.motion))
+    columns = shards.schema_to_json(shards.shard_schema(settings.motion, names))
+    plan = _MotionPlan(settings, motion_dir, digest, columns, specs, previous, removed)
+    for spec in specs:
+        path = motion_dir / spec.file_name
+        if shards.check_shard(path, columns, spec.ids, digest) is None:
+            old = previous.get(spec.index, {})
+            plan.records[spec.index] = _record_of(path, spec.index, old.get("node_id"), None)
+            plan.skipped.append(spec.index)
+    shards.write_json_atomic(
+        _manifest(plan, code, extra, complete=False), motion_dir / shards.MANIFEST_NAME
+    )
+    return plan
+
+
+def _previous_manifest(motion_dir: Path, digest: str) -> dict[int, Mapping[str, Any]]:
+    """Shard entries of an existing manifest of the same config; a different config is an
+    error (a folder holds one dataset)."""
+    if not (motion_dir / shards.MANIFEST_NAME).is_file():
+        return {}
+    try:
+        manifest = shards.read_manifest(motion_dir)
+    except shards.ShardError:
+        return {}  # unreadable: its shards are re-checked one by one anyway
+    if manifest.get("config_hash") != digest:
+        raise GenerationError(
+            f"{motion_dir} holds a dataset of config {manifest.get('config_hash')}, this run's "
+            f"config is {digest}: choose another 'out' or delete that folder"
+        )
+    return {int(e["index"]): e for e in manifest["shards"]}
+
+
+def _run(
+    plans: Sequence[_MotionPlan],
+    sampler: Sampler,
+    featuriser: Featuriser,
+    max_in_flight: int | None,
+    progress: bool,
+) -> int:
+    """Submit the missing shards, at most ``max_in_flight`` at once; returns samples computed."""
+    todo = deque(
+        (plan, spec) for plan in plans for spec in plan.specs if spec.index not in plan.records
+    )
+    limit = max_in_flight or 2 * max(1, int(ray.cluster_resources().get("CPU", 1)))
+    total = sum(s.rows for p in plans for s in p.specs)
+    done_rows = sum(r.rows for p in plans for r in p.records.values())
+    settings_refs = {id(p): ray.put(p.settings) for p in plans}
+    in_flight: dict[ray.ObjectRef, tuple[_MotionPlan, ShardSpec]] = {}
+    computed = 0
+    bar = tqdm(
+        total=total,
+        initial=done_rows,
+        unit="sample",
+        disable=not progress,
+        file=sys.stderr,
+        smoothing=0.05,
+        desc="labelling",
+    )
+    try:
+        while todo or in_flight:
+            while todo and len(in_flight) < limit:
+                plan, spec = todo.popleft()
+                ref = _shard_task.options(runtime_env={"env_vars": WORKER_ENV}).remote(
+                    spec, str(plan.motion_dir), settings_refs[id(plan)], sampler, featuriser
+                )
+                in_flight[ref] = (plan, spec)
+            ready, _ = ray.wait(list(in_flight), num_returns=1)
+            for ref in ready:
+                plan, spec = in_flight.pop(ref)
+                record: ShardRecord = ray.get(ref)
+                plan.records[spec.index] = record
+                computed += record.rows
+                bar.update(record.rows)
+                bar.set_postfix_str(_postfix(plans), refresh=False)
+    finally:
+        bar.close()
+        for ref in in_flight:
+            ray.cancel(ref)
+    return computed
+
+
+def _postfix(plans: Sequence[_MotionPlan]) -> str:
+    captured = sum(r.captured for p in plans for r in p.records.values())
+    labelled = captured + sum(r.not_captured for p in plans for r in p.records.values())
+    return f"captured {captured / labelled:.0%}" if labelled else ""
+
+
+def _finish(plan: _MotionPlan, code: str, extra: Mapping[str, Any]) -> MotionSummary:
+    manifest = _manifest(plan, code, extra, complete=True)
+    path = plan.motion_dir / shards.MANIFEST_NAME
+    shards.write_json_atomic(manifest, path)
+    totals = manifest["totals"]
+    return MotionSummary(
+        motion=plan.settings.motion,
+        motion_dir=plan.motion_dir,
+        config_hash=plan.config_hash,
+        manifest=path,
+        computed=tuple(sorted(set(plan.records) - set(plan.skipped))),
+        skipped=tuple(plan.skipped),
+        removed_temporaries=tuple(plan.removed),
+        rows=totals["rows"],
+        captured=totals["captured"],
+        not_captured=totals["not_captured"],
+        unlabelled=totals["unlabelled"],
+    )
+
+
+def _manifest(
+    plan: _MotionPlan, code: str, extra: Mapping[str, Any], complete: bool
+) -> dict[str, Any]:
+    """The JSON manifest of a motion folder (every planned shard; ``sha256`` null while
+    a shard is missing)."""
+    s = plan.settings
+    entries = []
+    for spec in plan.specs:
+        record = plan.records.get(spec.index)
+        entry: dict[str, Any] = {
+            "index": spec.index,
+            "file": spec.file_name,
+            "rows": spec.rows,
+            "seed": {
+                "entropy": spec.seed_sequence.entropy,
+                "spawn_key": list(spec.seed_sequence.spawn_key),
+            },
+            "sha256": None,
+        }
+        if record is not None:
+            entry.update(asdict(record))
+        entries.append(entry)
+    done = list(plan.records.values())
+    captured = sum(r.captured for r in done)
+    not_captured = sum(r.not_captured for r in done)
+    first = plan.specs[0]
+    return {
+        "format": "capgen-shards",
+        "schema_version": shards.SHARD_SCHEMA_VERSION,
+        "feature_schema_version": first.feature_schema_version,
+        "motion": s.motion,
+        "seed": s.seed,
+        "samples": s.samples,
+        "shard_size": s.shard_size,
+        "robot": s.robot.name,
+        "config_hash": plan.config_hash,
+        "code_version": code,
+        "settings": asdict(s),
+        "columns": plan.columns,
+        "complete": complete and len(done) == len(plan.specs),
+        "shards": entries,
+        "totals": {
+            "shards": len(plan.specs),
+            "shards_done": len(done),
+            "rows": sum(r.rows for r in done),
+            "captured": captured,
+            "not_captured": not_captured,
+            "unlabelled": sum(r.unlabelled for r in done),
+            "captured_fraction": captured / (captured + not_captured)
+            if captured + not_captured
+            else None,
+        },
+        **extra,
+    }
+
+
+__all__ = [
+    "MAX_RETRIES",
+    "WORKER_ENV",
+    "Featuriser",
+    "GenerationError",
+    "GenerationSettings",
+    "GenerationSummary",
+    "MotionSummary",
+    "Sampler",
+    "ShardRecord",
+    "ShardSpec",
+    "code_version",
+    "config_hash",
+    "default_featuriser",
+    "default_sampler",
+    "generate",
+    "label_shard",
+    "plan_shards",
+    "run_shard",
+    "worker_labeler",
+]

@@ -1,0 +1,408 @@
+"""Parquet shards of labelled capture problems: schema, atomic writes, manifest, validation.
+
+A dataset is one folder per motion::
+
+    DIR/<motion>/part-00000.parquet ... part-<n-1>.parquet
+    DIR/<motion>/_manifest.json
+
+Each shard holds the feature columns (:mod:`capgen.features`), the raw problem fields with
+their frame and unit in the name (``com_position_in_world_z_m``), the label
+(``captured`` is null when a problem could not be evaluated, ``reason``, ``touchdown_s``,
+``solve_ms``) and ``sample_id = <motion>-<seed>-<shard:05d>-<row:04d>``. Its file metadata
+carries the schema versions, the config hash, the code version and the robot.
+
+Parquet has no transactions: a shard is written to ``.tmp-part-*-<uuid>.parquet`` in the same
+folder, fsynced, renamed over its final name and the folder fsynced, so a reader sees a whole
+shard or none (``pyarrow.dataset`` skips names starting with ``.`` and ``_``). A dataset's
+schema is read from its first file only and ``exclude_invalid_files`` silently drops a
+truncated one, so :func:`validate_dataset` opens every shard itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import uuid
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from capgen.capture.labeler import CaptureResult
+from capgen.capture.problem import CaptureMotion, CaptureProblem
+from capgen.errors import CapgenError
+
+#: Version of the shard layout (columns other than the features, metadata keys, manifest).
+SHARD_SCHEMA_VERSION = "1"
+MANIFEST_NAME = "_manifest.json"
+TMP_PREFIX = ".tmp-"
+
+#: File metadata keys of every shard.
+META_SCHEMA_VERSION = "capgen.schema_version"
+META_FEATURE_SCHEMA_VERSION = "capgen.feature_schema_version"
+META_CONFIG_HASH = "capgen.config_hash"
+META_CODE_VERSION = "capgen.code_version"
+META_ROBOT = "capgen.robot"
+META_MOTION = "capgen.motion"
+META_SHARD = "capgen.shard"
+
+_XYZ = ("x", "y", "z")
+_POSE = (("x", "m"), ("y", "m"), ("z", "m"), ("roll", "rad"), ("pitch", "rad"), ("yaw", "rad"))
+
+
+class ShardError(CapgenError):
+    """A shard or manifest cannot be built or read as asked."""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with a dataset: the file and what is wrong with it."""
+
+    file: Path
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{self.file}: {self.reason}"
+
+
+@dataclass(frozen=True)
+class ShardFile:
+    """A shard as written: final path, row count and content hash."""
+
+    path: Path
+    rows: int
+    sha256: str
+
+
+def shard_name(index: int) -> str:
+    """File name of shard ``index``."""
+    return f"part-{index:05d}.parquet"
+
+
+def sample_ids(motion: str, seed: int, shard: int, rows: int) -> list[str]:
+    """The ``sample_id`` of every row of a shard (unique across shards, seeds and motions)."""
+    return [f"{motion}-{seed}-{shard:05d}-{i:04d}" for i in range(rows)]
+
+
+def _pose_columns(name: str) -> list[str]:
+    return [f"{name}_in_world_{axis}_{unit}" for axis, unit in _POSE]
+
+
+def raw_column_names(motion: str) -> list[str]:
+    """Columns of the raw problem fields (world frame, units in the names)."""
+    names = ["stance_foot", *_pose_columns("stance_foot_pose")]
+    names += [f"com_position_in_world_{a}_m" for a in _XYZ]
+    names += [f"linear_momentum_in_world_{a}_kgmps" for a in _XYZ]
+    names += [f"angular_momentum_about_com_in_world_{a}_kgm2ps" for a in _XYZ]
+    if CaptureMotion(motion).is_one_step:
+        names += _pose_columns("capture_pose")
+    return names
+
+
+_LABEL_FIELDS = (
+    pa.field("sample_id", pa.string(), nullable=False),
+    pa.field("motion", pa.string(), nullable=False),
+)
+_RESULT_FIELDS = (
+    pa.field("captured", pa.bool_()),  # null: not evaluated (see reason)
+    pa.field("reason", pa.string(), nullable=False),
+    pa.field("touchdown_s", pa.float64()),  # null unless a one-step capture succeeded
+    pa.field("solve_ms", pa.float64(), nullable=False),
+)
+
+
+def shard_schema(motion: str, feature_names: Sequence[str]) -> pa.Schema:
+    """Arrow schema of a shard of ``motion`` (without file metadata)."""
+    raw = raw_column_names(motion)
+    fixed = [f.name for f in (*_LABEL_FIELDS, *_RESULT_FIELDS)]
+    clash = sorted(set(feature_names) & set(raw + fixed))
+    if clash or len(set(feature_names)) != len(feature_names):
+        raise ShardError(f"feature names must be unique and differ from {raw + fixed}: {clash}")
+    fields = [*_LABEL_FIELDS]
+    fields += [pa.field(name, pa.float64(), nullable=False) for name in feature_names]
+    fields.append(pa.field("stance_foot", pa.string(), nullable=False))
+    fields += [pa.field(name, pa.float64(), nullable=False) for name in raw[1:]]
+    fields += _RESULT_FIELDS
+    return pa.schema(fields)
+
+
+def build_shard_table(
+    schema: pa.Schema,
+    feature_names: Sequence[str],
+    ids: Sequence[str],
+    problems: Sequence[CaptureProblem],
+    features: np.ndarray,
+    results: Sequence[CaptureResult],
+    metadata: Mapping[str, str],
+) -> pa.Table:
+    """One shard: a row per problem, its features (n, d) named ``feature_names`` and its
+    label, in ``schema`` with file ``metadata``."""
+    n = len(problems)
+    if not (len(ids) == len(results) == n and features.shape[0] == n):
+        raise ShardError(
+            f"rows disagree: {len(ids)} ids, {n} problems, {features.shape[0]} feature rows, "
+            f"{len(results)} results"
+        )
+    columns: dict[str, Any] = {"sample_id": list(ids), "motion": [p.motion.value for p in problems]}
+    if features.shape[1] != len(feature_names):
+        raise ShardError(f"{features.shape[1]} feature columns, {len(feature_names)} names")
+    for j, name in enumerate(feature_names):
+        columns[name] = features[:, j]
+    columns["stance_foot"] = [p.stance_foot for p in problems]
+    raw = np.array([_raw_values(p) for p in problems], dtype=float).reshape(n, -1)
+    for j, name in enumerate(raw_column_names(problems[0].motion.value)[1:] if n else []):
+        columns[name] = raw[:, j]
+    columns["captured"] = [r.captured for r in results]
+    columns["reason"] = [r.reason for r in results]
+    columns["touchdown_s"] = [r.touchdown_s for r in results]
+    columns["solve_ms"] = [float(r.solve_ms) for r in results]
+    missing = [f.name for f in schema if f.name not in columns]
+    if missing:
+        raise ShardError(f"columns without values: {missing}")
+    table = pa.table({f.name: columns[f.name] for f in schema}, schema=schema)
+    return table.replace_schema_metadata({k: str(v) for k, v in metadata.items()})
+
+
+def _raw_values(problem: CaptureProblem) -> list[float]:
+    values = [
+        *problem.stance_foot_pose,
+        *problem.com_position,
+        *problem.linear_momentum,
+        *problem.angular_momentum,
+    ]
+    if problem.capture_pose is not None:
+        values += list(problem.capture_pose)
+    return values
+
+
+def write_shard_atomic(table: pa.Table, path: Path) -> ShardFile:
+    """Write ``table`` to ``path`` so that ``path`` only ever holds a whole shard.
+
+    Temporary ``.tmp-<stem>-<uuid>.parquet`` beside ``path``, fsynced, ``os.replace``-d over
+    ``path``, then the folder fsynced. Re-running with the same table is harmless, so a task
+    that Ray retries is idempotent.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{TMP_PREFIX}{path.stem}-{uuid.uuid4().hex}{path.suffix}")
+    try:
+        with tmp.open("wb") as stream:
+            pq.write_table(table, stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(path.parent)
+    return ShardFile(path, table.num_rows, file_sha256(path))
+
+
+def write_json_atomic(data: Mapping[str, Any], path: Path) -> None:
+    """JSON file written like :func:`write_shard_atomic` (temporary name, fsync, rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{TMP_PREFIX}{path.name}-{uuid.uuid4().hex}")
+    try:
+        with tmp.open("w") as stream:
+            json.dump(data, stream, indent=1, sort_keys=True)
+            stream.write("\n")
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def remove_stale_temporaries(folder: Path) -> list[Path]:
+    """Delete the ``.tmp-*`` files a killed writer left in ``folder``; returns them."""
+    stale = sorted(folder.glob(f"{TMP_PREFIX}*")) if folder.is_dir() else []
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex)."""
+    digest = hashlib.sha256()
+    with path.open("rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def read_manifest(motion_dir: Path) -> dict[str, Any]:
+    """The ``_manifest.json`` of a motion folder (:class:`ShardError` if missing or bad)."""
+    path = Path(motion_dir) / MANIFEST_NAME
+    try:
+        with path.open() as stream:
+            manifest = json.load(stream)
+    except FileNotFoundError as e:
+        raise ShardError(f"{path}: no manifest; is this a motion folder of a dataset?") from e
+    except json.JSONDecodeError as e:
+        raise ShardError(f"{path}: not valid JSON: {e}") from e
+    if not isinstance(manifest, dict) or "shards" not in manifest:
+        raise ShardError(f"{path}: not a capgen manifest (no 'shards')")
+    return manifest
+
+
+def schema_to_json(schema: pa.Schema) -> list[dict[str, Any]]:
+    """Columns of a schema as ``[{name, type, nullable}]`` (what the manifest records)."""
+    return [{"name": f.name, "type": str(f.type), "nullable": f.nullable} for f in schema]
+
+
+def check_shard(
+    path: Path,
+    columns: Sequence[Mapping[str, Any]],
+    ids: Sequence[str],
+    config_hash: str,
+) -> str | None:
+    """Why the shard at ``path`` is not the expected one, or ``None`` when it is.
+
+    Checks: the file opens as Parquet, its columns equal ``columns`` (name, type,
+    nullability, order), its metadata has the schema version and ``config_hash``, and its
+    ``sample_id`` column is exactly ``ids`` (which also fixes the row count).
+    """
+    if not path.is_file():
+        return "missing"
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as e:
+        return f"unreadable: {e}"
+    actual = schema_to_json(table.schema)
+    expected = [dict(c) for c in columns]
+    if actual != expected:
+        diff = _schema_difference(actual, expected)
+        return f"schema differs from the manifest: {diff}"
+    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+    if meta.get(META_SCHEMA_VERSION) != SHARD_SCHEMA_VERSION:
+        return (
+            f"schema version {meta.get(META_SCHEMA_VERSION)!r}, expected {SHARD_SCHEMA_VERSION!r}"
+        )
+    if meta.get(META_CONFIG_HASH) != config_hash:
+        return f"config hash {meta.get(META_CONFIG_HASH)!r}, expected {config_hash!r}"
+    if table.num_rows != len(ids):
+        return f"{table.num_rows} rows, expected {len(ids)}"
+    if table.column("sample_id").to_pylist() != list(ids):
+        return "sample_id column is not the shard's ids"
+    return None
+
+
+def _schema_difference(actual: list[dict[str, Any]], expected: list[dict[str, Any]]) -> str:
+    names_a = [c["name"] for c in actual]
+    names_e = [c["name"] for c in expected]
+    if names_a != names_e:
+        extra = sorted(set(names_a) - set(names_e))
+        missing = sorted(set(names_e) - set(names_a))
+        return f"columns extra {extra}, missing {missing}" + (
+            "" if extra or missing else " (order differs)"
+        )
+    bad = [f"{a['name']}: {a['type']}" for a, e in zip(actual, expected, strict=True) if a != e]
+    return f"types or nullability differ: {bad}"
+
+
+def validate_motion_dir(motion_dir: Path) -> list[Problem]:
+    """Every problem of one motion folder (see :func:`validate_dataset`)."""
+    motion_dir = Path(motion_dir)
+    try:
+        manifest = read_manifest(motion_dir)
+    except ShardError as e:
+        return [Problem(motion_dir / MANIFEST_NAME, str(e))]
+    problems: list[Problem] = []
+    if not manifest.get("complete", False):
+        problems.append(Problem(motion_dir / MANIFEST_NAME, "incomplete: generation not finished"))
+    listed = {entry["file"] for entry in manifest["shards"]}
+    for path in sorted(motion_dir.glob("part-*.parquet")):
+        if path.name not in listed:
+            problems.append(Problem(path, "not in the manifest"))
+    for entry in manifest["shards"]:
+        path = motion_dir / entry["file"]
+        ids = sample_ids(manifest["motion"], manifest["seed"], entry["index"], entry["rows"])
+        reason = check_shard(path, manifest["columns"], ids, manifest["config_hash"])
+        if reason is None and entry.get("sha256") and file_sha256(path) != entry["sha256"]:
+            reason = "sha256 differs from the manifest"
+        if reason is not None:
+            problems.append(Problem(path, reason))
+    return problems
+
+
+def motion_dirs(root: Path) -> list[Path]:
+    """The motion folders of a dataset root (or ``[root]`` when it is one itself)."""
+    root = Path(root)
+    if (root / MANIFEST_NAME).is_file():
+        return [root]
+    return sorted(p for p in root.iterdir() if p.is_dir() and (p / MANIFEST_NAME).is_file())
+
+
+def validate_dataset(root: Path) -> list[Problem]:
+    """Check every shard of a dataset; an empty list means it is whole.
+
+    ``root`` is a dataset folder (``DIR`` with ``DIR/<motion>/_manifest.json``) or one motion
+    folder. Each shard must open, have the manifest's columns, config hash and schema
+    version, hold exactly its ``sample_id``s (so its row count matches the manifest) and
+    the manifest's SHA-256; no ``part-*`` file may be missing from or extra to the manifest,
+    and no ``sample_id`` may appear twice, across motions included.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        return [Problem(root, "not a folder")]
+    folders = motion_dirs(root)
+    if not folders:
+        return [Problem(root, f"no <motion>/{MANIFEST_NAME} below this folder")]
+    problems = [p for folder in folders for p in validate_motion_dir(folder)]
+    problems += _duplicates(folders)
+    return problems
+
+
+def _duplicates(folders: Iterable[Path]) -> list[Problem]:
+    """A problem for each ``part-*`` file that repeats a ``sample_id`` of an earlier one
+    (unreadable files are reported by the shard checks)."""
+    seen: dict[str, Path] = {}
+    problems = []
+    for folder in folders:
+        for path in sorted(folder.glob("part-*.parquet")):
+            with contextlib.suppress(OSError, pa.ArrowException):
+                for sample in pq.read_table(path, columns=["sample_id"]).column(0).to_pylist():
+                    if sample in seen and seen[sample] != path:
+                        problems.append(
+                            Problem(path, f"duplicate sample_id {sample} (also in {seen[sample]})")
+                        )
+                        break
+                    seen[sample] = path
+    return problems
+
+
+__all__ = [
+    "MANIFEST_NAME",
+    "SHARD_SCHEMA_VERSION",
+    "Problem",
+    "ShardError",
+    "ShardFile",
+    "build_shard_table",
+    "check_shard",
+    "file_sha256",
+    "motion_dirs",
+    "raw_column_names",
+    "read_manifest",
+    "remove_stale_temporaries",
+    "sample_ids",
+    "schema_to_json",
+    "shard_name",
+    "shard_schema",
+    "validate_dataset",
+    "validate_motion_dir",
+    "write_json_atomic",
+    "write_shard_atomic",
+]

@@ -1,0 +1,20 @@
+# cap-validate: check every shard of a dataset; repair=true regenerates exactly the bad ones.
+# Schema: workflows/config.py ValidateConfig.
+#   cap-validate out=data/generated [repair=true]
+defaults:
+  - validate_schema
+  - _self_
+
+out: ???                  # dataset folder (<out>/<motion>/_manifest.json) or one motion folder
+repair: false             # regenerate the bad shards (config read from the manifests)
+progress: true            # progress bar while repairing
+
+ray:
+  address: null           # as cap-generate
+  num_cpus: null
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/validate/${now:%Y-%m-%d}/${now:%H-%M-%S}

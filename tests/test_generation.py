@@ -1,0 +1,433 @@
+"""Generation on Ray: deterministic shards, errors as rows, crash retry, resume after a killed
+driver, a two-node cluster, MLflow tracking (local store and a real server), the Hydra CLIs.
+
+Real Ray (one local instance for the session, plus a real two-node cluster in a subprocess),
+real MLflow, real pyarrow and the real Talos labeler; until :mod:`capgen.sampling` lands the
+problems come from the stand-in sampler of ``ray_fixtures``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import pyarrow as pa
+import pyarrow.dataset as pads
+import pyarrow.parquet as pq
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+from ray_fixtures import mlflow_server, ray_session, standin_sampler
+
+from capgen.capture.labeler import CaptureLabeler, CaptureSettings
+from capgen.capture.problem import CaptureProblem
+from capgen.generation import (
+    GenerationError,
+    GenerationSettings,
+    config_hash,
+    default_featuriser,
+    generate,
+    label_shard,
+    plan_shards,
+)
+from capgen.robot import RobotModel, load_robot_config
+from capgen.shards import MANIFEST_NAME, read_manifest, validate_dataset
+from workflows import generate as generate_cli
+from workflows import validate as validate_cli
+from workflows.config import CONF_DIR, GenerateConfig, MlflowConfig, ValidateConfig
+
+__all__ = ["mlflow_server", "ray_session"]  # fixtures, re-exported for pytest
+
+TESTS = Path(__file__).resolve().parent
+TALOS = load_robot_config("talos")
+
+
+def _settings(samples: int = 20, seed: int = 11, shard_size: int = 5) -> GenerationSettings:
+    return GenerationSettings("zero_step", samples, seed, TALOS, shard_size=shard_size)
+
+
+def _table(out: Path, motion: str = "zero_step") -> pa.Table:
+    return pads.dataset(out / motion, format="parquet").to_table().sort_by("sample_id")
+
+
+def _ids(out: Path) -> list[str]:
+    return list(_table(out).column("sample_id").to_pylist())
+
+
+# --- pure: config hash, one shard ---------------------------------------------------------
+
+
+def test_config_hash_covers_what_decides_labels_only() -> None:
+    sampler, featuriser = standin_sampler(), default_featuriser()
+    base = config_hash(_settings(), sampler, featuriser)
+    assert base == config_hash(_settings(), standin_sampler(delay_s=1.0), featuriser)
+    changed = [
+        _settings(seed=12),
+        _settings(samples=21),
+        _settings(shard_size=4),
+        replace(_settings(), capture=CaptureSettings(dt=0.05)),
+        replace(_settings(), robot=load_robot_config("g1")),
+    ]
+    hashes = {config_hash(s, sampler, featuriser) for s in changed}
+    assert base not in hashes and len(hashes) == len(changed)
+    with pytest.raises(GenerationError, match="motion: 'two_step' is not one of"):
+        GenerationSettings("two_step", 1, 0, TALOS)
+    with pytest.raises(GenerationError, match="samples: expected an integer >= 1"):
+        GenerationSettings("zero_step", 0, 0, TALOS)
+
+
+class _FaultyLabeler(CaptureLabeler):
+    """The real labeler, except that two problems raise: one an error ``label_safely``
+    knows (RuntimeError), one it does not (KeyError, escaping it)."""
+
+    def __init__(self, robot: RobotModel, runtime: CaptureProblem, key: CaptureProblem) -> None:
+        super().__init__(robot)
+        self.runtime, self.key = runtime, key
+
+    def label(self, problem, keep_trajectories=False):  # type: ignore[no-untyped-def]
+        if problem == self.runtime:
+            raise RuntimeError("solver blew up")
+        return super().label(problem, keep_trajectories)
+
+    def label_safely(self, problem, keep_trajectories=False):  # type: ignore[no-untyped-def]
+        if problem == self.key:
+            raise KeyError("bug in one sample")
+        return super().label_safely(problem, keep_trajectories)
+
+
+class _RecordingSampler:
+    """Wraps the stand-in to remember the problems it made."""
+
+    def __init__(self) -> None:
+        self.inner = standin_sampler().sample_problems
+        self.problems: list[CaptureProblem] = []
+
+    def __call__(self, robot, motion, n, rng):  # type: ignore[no-untyped-def]
+        self.problems = list(self.inner(robot, motion, n, rng))
+        return self.problems
+
+
+def test_label_shard_is_deterministic_and_a_failing_sample_is_a_row(
+    labeler: CaptureLabeler,
+) -> None:
+    featuriser = default_featuriser()
+    spec = plan_shards(_settings(), standin_sampler(), featuriser, "test")[1]
+    first = label_shard(spec, labeler, standin_sampler(), featuriser)
+    again = label_shard(spec, labeler, standin_sampler(), featuriser)
+    assert first.num_rows == 5
+    assert first.drop_columns(["solve_ms"]).equals(again.drop_columns(["solve_ms"]))
+    assert first.column("sample_id").to_pylist() == [
+        f"zero_step-11-00001-{i:04d}" for i in range(5)
+    ]
+    assert set(first.column("reason").to_pylist()) <= {"captured", "dynamics_infeasible"}
+
+    recording = _RecordingSampler()
+    sampler = replace(standin_sampler(), sample_problems=recording)
+    label_shard(spec, labeler, sampler, featuriser)
+    faulty = _FaultyLabeler(labeler.robot, recording.problems[1], recording.problems[3])
+    table = label_shard(spec, faulty, sampler, featuriser)
+    assert table.column("captured").to_pylist()[1] is None
+    assert table.column("reason").to_pylist()[1] == "error:RuntimeError"
+    assert table.column("captured").to_pylist()[3] is None
+    assert table.column("reason").to_pylist()[3] == "error:KeyError"
+    keep = [0, 2, 4]
+    for name in ("captured", "reason", "com_in_foot_x_m"):
+        assert [table.column(name)[i] for i in keep] == [first.column(name)[i] for i in keep]
+
+
+# --- Ray: a run, determinism, crash retry ------------------------------------------------
+
+
+def test_generation_on_ray_is_deterministic_and_valid(ray_session: str, tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    summary = generate([_settings()], a, sampler=standin_sampler(), progress=False)
+    generate([_settings()], b, sampler=standin_sampler(), progress=False, max_in_flight=1)
+    assert validate_dataset(a) == [] and validate_dataset(b) == []
+    motion = summary.motions[0]
+    assert motion.computed == (0, 1, 2, 3) and motion.skipped == ()
+    assert motion.rows == 20 and motion.captured + motion.not_captured + motion.unlabelled == 20
+    assert 0 < motion.captured < 20  # a mix of labels
+    assert _table(a).drop_columns(["solve_ms"]).equals(_table(b).drop_columns(["solve_ms"]))
+    assert len(set(_ids(a))) == 20
+    manifest = read_manifest(a / "zero_step")
+    assert manifest["totals"]["captured"] == motion.captured
+    assert all(s["node_id"] for s in manifest["shards"])
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_shard_is_retried(ray_session: str, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    marker = tmp_path / "crash-once"
+    marker.touch()
+    sampler = standin_sampler(delay_s=0.2, crash_marker=marker)
+    summary = generate([_settings()], out, sampler=sampler, progress=False)
+    assert not marker.exists()  # a worker did die (os._exit) mid-shard
+    assert summary.motions[0].computed == (0, 1, 2, 3)
+    ids = _ids(out)
+    assert len(ids) == 20 and len(set(ids)) == 20
+    assert validate_dataset(out) == []
+
+
+# --- a killed driver, resumed -------------------------------------------------------------
+
+_DRIVER = """
+import json, sys
+import ray
+import ray_fixtures
+from capgen.generation import GenerationSettings, generate
+from capgen.robot import load_robot_config
+
+address, out, delay = sys.argv[1], sys.argv[2], float(sys.argv[3])
+ray.init(address=address, log_to_driver=False)
+settings = GenerationSettings("zero_step", 30, 5, load_robot_config("talos"), shard_size=5)
+summary = generate([settings], out, sampler=ray_fixtures.standin_sampler(delay), progress=False,
+                   max_in_flight=2)
+print(json.dumps({"computed": list(summary.motions[0].computed)}))
+"""
+
+
+@pytest.mark.slow
+def test_a_killed_driver_is_resumed_with_only_the_missing_shards(
+    ray_session: str, tmp_path: Path
+) -> None:
+    out, script = tmp_path / "out", tmp_path / "driver.py"
+    script.write_text(_DRIVER)
+    env = {**os.environ, "PYTHONPATH": f"{TESTS}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    driver = subprocess.Popen(
+        [sys.executable, str(script), ray_session, str(out), "1.5"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    deadline = time.monotonic() + 60
+    while not list((out / "zero_step").glob("part-*.parquet")):
+        assert driver.poll() is None, driver.communicate()
+        assert time.monotonic() < deadline, "no shard after 60 s"
+        time.sleep(0.05)
+    driver.send_signal(signal.SIGKILL)
+    driver.wait()
+    time.sleep(2.0)  # Ray kills the dead driver's running tasks
+    kept = {p.name: p.stat().st_mtime_ns for p in (out / "zero_step").glob("part-*.parquet")}
+    assert 1 <= len(kept) < 6
+    assert not read_manifest(out / "zero_step")["complete"]
+    stale = out / "zero_step" / ".tmp-part-00005-0123.parquet"
+    stale.write_bytes(b"half a shard")
+
+    settings = GenerationSettings("zero_step", 30, 5, TALOS, shard_size=5)
+    summary = generate([settings], out, sampler=standin_sampler(), progress=False)
+    motion = summary.motions[0]
+    assert sorted(f"part-{i:05d}.parquet" for i in motion.skipped) == sorted(kept)
+    assert len(motion.computed) == 6 - len(kept)
+    assert motion.removed_temporaries == (stale,) and not stale.exists()
+    assert {n: (out / "zero_step" / n).stat().st_mtime_ns for n in kept} == kept
+    ids = _ids(out)
+    assert len(ids) == 30 and len(set(ids)) == 30
+    assert validate_dataset(out) == []
+
+
+# --- a real two-node cluster --------------------------------------------------------------
+
+_CLUSTER = """
+import json, sys
+import ray
+from ray.cluster_utils import Cluster
+import ray_fixtures
+from capgen.generation import GenerationSettings, generate
+from capgen.robot import load_robot_config
+
+cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+cluster.add_node(num_cpus=1)
+cluster.wait_for_nodes()
+ray.init(address=cluster.address, log_to_driver=False)
+try:
+    nodes = sorted(n["NodeID"] for n in ray.nodes() if n["Alive"])
+    ips = sorted({n["NodeManagerAddress"] for n in ray.nodes()})
+    settings = GenerationSettings("zero_step", 16, 2, load_robot_config("talos"), shard_size=4)
+    summary = generate([settings], sys.argv[1], sampler=ray_fixtures.standin_sampler(0.5),
+                       progress=False)
+    print(json.dumps({"nodes": nodes, "ips": ips, "address": cluster.address,
+                      "rows": summary.motions[0].rows}))
+finally:
+    ray.shutdown()
+    cluster.shutdown()
+"""
+
+
+@pytest.mark.slow
+def test_generation_on_a_two_node_cluster(tmp_path: Path) -> None:
+    out, script = tmp_path / "out", tmp_path / "cluster.py"
+    script.write_text(_CLUSTER)
+    env = {
+        **os.environ,
+        "PYTHONPATH": f"{TESTS}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+        # Ray's switch for loopback node addresses: both nodes on 127.0.0.1.
+        "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+    }
+    done = subprocess.run(
+        [sys.executable, str(script), str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert done.returncode == 0, done.stderr[-4000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert len(result["nodes"]) == 2
+    assert result["ips"] == ["127.0.0.1"] and result["address"].startswith("127.0.0.1:")
+    assert result["rows"] == 16
+    used = {s["node_id"] for s in read_manifest(out / "zero_step")["shards"]}
+    assert used == set(result["nodes"])  # tasks ran on both nodes
+    assert validate_dataset(out) == []
+    assert len(set(_ids(out))) == 16
+
+
+# --- the CLIs: Hydra config, MLflow, validate / repair ------------------------------------
+
+
+def test_hydra_configs_compose_into_the_schemas() -> None:
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = OmegaConf.to_object(
+            compose("generate", ["motion=all", "samples=40", "ray.address=auto", "robot=g1"])
+        )
+        assert isinstance(cfg, GenerateConfig)
+        assert (cfg.samples, cfg.shard_size, cfg.ray.address) == (40, 200, "auto")
+        assert cfg.mlflow.experiment == "capgen" and cfg.mlflow.tracking_uri is None
+        settings = generate_cli.generation_settings(cfg)
+        assert [s.motion for s in settings] == [
+            "zero_step",
+            "one_step_foot",
+            "one_step_palm_same",
+            "one_step_palm_opposite",
+        ]
+        assert settings[0].robot.name == "g1"
+        with pytest.raises(ConfigCompositionException):
+            compose("generate", ["sample=40"])  # typo
+        with pytest.raises(ConfigCompositionException):
+            compose("generate", ["samples=many"])
+        validate = OmegaConf.to_object(compose("validate", ["out=/data/x", "repair=true"]))
+        assert isinstance(validate, ValidateConfig) and validate.repair
+
+
+def _cli_config(out: Path, tracking_uri: str, **changes: object) -> GenerateConfig:
+    cfg = GenerateConfig(samples=12, seed=4, shard_size=4, out=str(out), progress=False)
+    return replace(cfg, mlflow=MlflowConfig(tracking_uri=tracking_uri), **changes)  # type: ignore[arg-type]
+
+
+def _check_mlflow_run(uri: str, run_id: str, rows: int) -> None:
+    client = mlflow.MlflowClient(uri)
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert run.data.params["samples"] == str(rows) and run.data.params["robot"] == "talos"
+    assert run.data.metrics["samples"] == rows
+    assert run.data.metrics["samples_per_s"] > 0
+    assert 0.0 < run.data.metrics["captured_fraction.zero_step"] < 1.0
+    artifacts = [a.path for a in client.list_artifacts(run_id, "manifests/zero_step")]
+    assert artifacts == [f"manifests/zero_step/{MANIFEST_NAME}"]
+    local = client.download_artifacts(run_id, artifacts[0])
+    assert json.loads(Path(local).read_text())["totals"]["rows"] == rows
+    assert run.inputs is not None
+    (dataset_input,) = run.inputs.dataset_inputs
+    assert dataset_input.dataset.name == "capgen-zero_step"
+    assert "zero_step" in dataset_input.dataset.source
+    assert [t.value for t in dataset_input.tags if t.key == "mlflow.data.context"] == ["generation"]
+
+
+def _last_run_id(uri: str) -> str:
+    client = mlflow.MlflowClient(uri)
+    experiment = client.get_experiment_by_name("capgen")
+    assert experiment is not None
+    (run,) = client.search_runs(
+        [experiment.experiment_id], order_by=["start_time DESC"], max_results=1
+    )
+    return str(run.info.run_id)
+
+
+def test_cli_run_tracks_in_a_local_store_and_resumes(ray_session: str, tmp_path: Path) -> None:
+    uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    cfg = _cli_config(tmp_path / "data", uri)
+    first = generate_cli.run(cfg, sampler=standin_sampler())
+    assert mlflow.active_run() is None
+    _check_mlflow_run(uri, _last_run_id(uri), 12)
+    again = generate_cli.run(cfg, sampler=standin_sampler())
+    assert again.motions[0].skipped == (0, 1, 2) and again.computed_samples == 0
+    run = mlflow.MlflowClient(uri).get_run(_last_run_id(uri))
+    assert run.data.metrics["shards_skipped"] == 3
+    assert first.motions[0].config_hash == again.motions[0].config_hash
+    with pytest.raises(GenerationError, match="holds a dataset of config"):
+        generate_cli.run(replace(cfg, seed=5), sampler=standin_sampler())
+
+
+@pytest.mark.slow
+def test_cli_run_tracks_on_a_real_mlflow_server(
+    ray_session: str, mlflow_server: str, tmp_path: Path
+) -> None:
+    cfg = _cli_config(tmp_path / "data", mlflow_server)
+    generate_cli.run(cfg, sampler=standin_sampler())
+    _check_mlflow_run(mlflow_server, _last_run_id(mlflow_server), 12)
+
+
+@pytest.mark.slow
+def test_validate_names_the_bad_shard_and_repair_regenerates_only_it(
+    ray_session: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "data"
+    cfg = _cli_config(out, f"sqlite:///{tmp_path / 'mlflow.db'}")
+    generate_cli.run(cfg, sampler=standin_sampler())
+    motion = out / "zero_step"
+    before = {p.name: p.stat().st_mtime_ns for p in motion.glob("part-*.parquet")}
+    bad = motion / "part-00001.parquet"
+    bad.write_bytes(bad.read_bytes()[:200])
+
+    done = subprocess.run(
+        [sys.executable, "-m", "workflows.validate", f"out={out}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 1
+    assert f"BAD {bad}: unreadable" in done.stdout
+
+    log_path = tmp_path / "validate.log"
+    with log_path.open("w") as log:
+        left = validate_cli.run(
+            ValidateConfig(out=str(out), repair=True, progress=False),
+            sampler=standin_sampler(),
+            stream=log,
+        )
+    assert left == []
+    assert "repaired: regenerated 1 shards" in log_path.read_text()
+    after = {p.name: p.stat().st_mtime_ns for p in motion.glob("part-*.parquet")}
+    assert {n for n in after if after[n] != before[n]} == {"part-00001.parquet"}
+    assert validate_dataset(out) == []
+    ok = subprocess.run(
+        [sys.executable, "-m", "workflows.validate", f"out={out}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert ok.returncode == 0 and ok.stdout.startswith("OK ")
+
+
+@pytest.mark.slow
+def test_default_sampler_all_motions(ray_session: str, tmp_path: Path) -> None:
+    """The real :mod:`capgen.sampling` end to end, once it exists."""
+    pytest.importorskip("capgen.sampling")
+    cfg = _cli_config(tmp_path / "data", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    summary = generate_cli.run(replace(cfg, motion="all", samples=2, shard_size=2))
+    assert [m.rows for m in summary.motions] == [2, 2, 2, 2]
+    assert validate_dataset(tmp_path / "data") == []
+    for m in summary.motions:
+        assert np.isfinite(
+            pq.read_table(m.motion_dir / "part-00000.parquet")["solve_ms"].to_numpy()
+        ).all()

@@ -1,0 +1,266 @@
+"""``cap-generate``: sample and label capture problems on Ray into Parquet shards.
+
+    cap-generate motion=zero_step samples=10000 seed=0 out=data/generated
+    cap-generate motion=all ray.address=auto mlflow.tracking_uri=http://server:5000
+
+Writes ``<out>/<motion>/part-*.parquet`` and ``<out>/<motion>/_manifest.json`` (see
+:mod:`capgen.shards`) and records the run in MLflow (experiment ``capgen``): the config as
+parameters, counts, captured fractions and throughput as metrics, the manifests as
+artifacts and each motion's dataset as a run input (lineage). The MLflow store and the
+experiment are created here, in the driver, before any Ray worker starts. A rerun with the
+same config finishes only the missing shards.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Mapping
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+import hydra
+import mlflow
+import ray
+from hydra.utils import get_original_cwd
+from mlflow.data.dataset_source_registry import resolve_dataset_source
+from mlflow.data.meta_dataset import MetaDataset
+from mlflow.entities import Experiment
+from mlflow.exceptions import MlflowException
+from mlflow.types import ColSpec, DataType, Schema
+from omegaconf import DictConfig, OmegaConf
+
+from capgen.capture.labeler import CaptureSettings
+from capgen.capture.problem import MOTIONS
+from capgen.generation import (
+    WORKER_ENV,
+    Featuriser,
+    GenerationSettings,
+    GenerationSummary,
+    MotionSummary,
+    Sampler,
+    generate,
+)
+from capgen.kinodynamics.optimizer import KinoDynamicSettings
+from capgen.shards import file_sha256
+from workflows.config import CONF_DIR, GenerateConfig, RayConfig, robot_config_of
+
+
+def generation_settings(cfg: GenerateConfig) -> list[GenerationSettings]:
+    """One :class:`GenerationSettings` per motion of the config (``all``: the four)."""
+    motions = list(MOTIONS) if cfg.motion == "all" else [cfg.motion]
+    robot = robot_config_of(cfg.robot)
+    capture = CaptureSettings(dt=cfg.dt, optimizer=KinoDynamicSettings(qp_backend=cfg.qp_backend))
+    return [
+        GenerationSettings(
+            motion=m,
+            samples=cfg.samples,
+            seed=cfg.seed,
+            robot=robot,
+            shard_size=cfg.shard_size,
+            capture=capture,
+        )
+        for m in motions
+    ]
+
+
+def default_tracking_uri(cwd: Path) -> str:
+    """``sqlite:///<cwd>/mlruns/mlflow.db``, absolute (a relative SQLite URI means another
+    store in every folder the command is started from)."""
+    return f"sqlite:///{(cwd / 'mlruns' / 'mlflow.db').resolve()}"
+
+
+def ensure_experiment(tracking_uri: str, name: str) -> str:
+    """Create the MLflow store and the experiment if needed; returns its id.
+
+    Done once in the driver before any worker starts (several processes creating a fresh
+    SQLite store at once fail in its schema migration). A local SQLite store keeps its
+    artifacts beside the database, in ``artifacts/``.
+    """
+    parsed = urlparse(tracking_uri)
+    artifact_location = None
+    if parsed.scheme == "sqlite":
+        db = Path(tracking_uri.removeprefix("sqlite:///"))
+        db.parent.mkdir(parents=True, exist_ok=True)
+        artifact_location = (db.parent / "artifacts").as_uri()
+    client = mlflow.MlflowClient(tracking_uri)
+    experiment: Experiment | None = client.get_experiment_by_name(name)
+    if experiment is not None:
+        return str(experiment.experiment_id)
+    try:
+        return str(client.create_experiment(name, artifact_location=artifact_location))
+    except MlflowException:  # created meanwhile by another driver
+        experiment = client.get_experiment_by_name(name)
+        if experiment is None:
+            raise
+        return str(experiment.experiment_id)
+
+
+def connect_ray(cfg: RayConfig) -> bool:
+    """Start or join Ray as configured; ``True`` when this call started it (then the caller
+    shuts it down). An already initialised Ray (a test session, a notebook) is reused."""
+    if ray.is_initialized():
+        return False
+    env = {"env_vars": dict(WORKER_ENV)}
+    if cfg.address is None:
+        ray.init(num_cpus=cfg.num_cpus, include_dashboard=False, runtime_env=env)
+    else:
+        ray.init(address=cfg.address, runtime_env=env)
+    return True
+
+
+def run(
+    cfg: GenerateConfig,
+    *,
+    sampler: Sampler | None = None,
+    featuriser: Featuriser | None = None,
+) -> GenerationSummary:
+    """Generate the datasets of ``cfg`` and record the run in MLflow (see the module doc).
+
+    ``cfg.out`` and ``cfg.mlflow.tracking_uri`` should be absolute (:func:`main` makes them
+    so). ``sampler`` and ``featuriser`` default to :mod:`capgen.sampling` and
+    :mod:`capgen.features`.
+    """
+    settings = generation_settings(cfg)  # a bad motion/robot/count fails before any work
+    uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path.cwd())
+    experiment_id = ensure_experiment(uri, cfg.mlflow.experiment)
+    mlflow.set_tracking_uri(uri)
+    started_ray = connect_ray(cfg.ray)
+    run_name = cfg.mlflow.run_name or f"generate-{cfg.motion}-{cfg.seed}"
+    try:
+        with mlflow.start_run(experiment_id=experiment_id, run_name=run_name):
+            mlflow.log_params(_params(cfg))
+            summary = generate(
+                settings,
+                cfg.out,
+                sampler=sampler,
+                featuriser=featuriser,
+                max_in_flight=cfg.max_in_flight,
+                progress=cfg.progress,
+                manifest_extra={"generate_config": _plain_config(cfg)},
+            )
+            _log_summary(summary)
+    finally:
+        if started_ray:
+            ray.shutdown()
+    return summary
+
+
+def _plain_config(cfg: GenerateConfig) -> dict[str, Any]:
+    """The config as plain JSON data (robot as its full mapping)."""
+    plain = asdict(cfg)
+    plain["robot"] = asdict(robot_config_of(cfg.robot))
+    return plain
+
+
+def _params(cfg: GenerateConfig) -> dict[str, Any]:
+    """Flattened config for MLflow parameters (the robot by name; its full config is in the
+    manifests)."""
+    plain = asdict(cfg)
+    plain["robot"] = robot_config_of(cfg.robot).name
+    flat: dict[str, Any] = {}
+    for key, value in plain.items():
+        if isinstance(value, Mapping):
+            flat.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            flat[key] = value
+    return {k: "null" if v is None else v for k, v in flat.items()}
+
+
+def _log_summary(summary: GenerationSummary) -> None:
+    """Metrics, manifests and dataset lineage of a finished generation."""
+    rows = sum(m.rows for m in summary.motions)
+    mlflow.log_metrics(
+        {
+            "samples": rows,
+            "samples_computed": summary.computed_samples,
+            "shards_computed": sum(len(m.computed) for m in summary.motions),
+            "shards_skipped": sum(len(m.skipped) for m in summary.motions),
+            "seconds": summary.seconds,
+            "samples_per_s": summary.samples_per_s,
+        }
+    )
+    mlflow.set_tag("code_version", summary.code_version)
+    for motion in summary.motions:
+        _log_motion(motion)
+
+
+def _log_motion(motion: MotionSummary) -> None:
+    m = motion.motion
+    metrics: dict[str, float] = {
+        f"captured.{m}": motion.captured,
+        f"not_captured.{m}": motion.not_captured,
+        f"unlabelled.{m}": motion.unlabelled,
+    }
+    if motion.captured + motion.not_captured:
+        metrics[f"captured_fraction.{m}"] = motion.captured_fraction
+    mlflow.log_metrics(metrics)
+    mlflow.log_artifact(str(motion.manifest), artifact_path=f"manifests/{m}")
+    manifest_sha = file_sha256(motion.manifest)
+    mlflow.set_tags(
+        {
+            f"dataset.{m}": str(motion.motion_dir.resolve()),
+            f"dataset.{m}.manifest_sha256": manifest_sha,
+            f"config_hash.{m}": motion.config_hash,
+        }
+    )
+    mlflow.log_input(_dataset(motion, manifest_sha), context="generation")
+
+
+def _dataset(motion: MotionSummary, manifest_sha: str) -> MetaDataset:
+    """The motion's folder as an MLflow dataset (source path, schema, digest from the
+    manifest), built from the manifest alone: no data is loaded."""
+    with motion.manifest.open() as stream:
+        columns = json.load(stream)["columns"]
+    types = {"string": DataType.string, "bool": DataType.boolean, "double": DataType.double}
+    schema = Schema([ColSpec(types.get(c["type"], DataType.string), c["name"]) for c in columns])
+    with warnings.catch_warnings():  # mlflow registers the local source class twice
+        warnings.filterwarnings("ignore", "The specified dataset source can be interpreted")
+        source = resolve_dataset_source(str(motion.motion_dir.resolve()))
+    return MetaDataset(  # type: ignore[abstract]  # mlflow's own stub; profile is optional
+        source, name=f"capgen-{motion.motion}", digest=manifest_sha[:16], schema=schema
+    )
+
+
+def _absolute(cfg: GenerateConfig, cwd: Path) -> GenerateConfig:
+    """Relative paths of the config made absolute against ``cwd`` (the caller's folder)."""
+    uri = cfg.mlflow.tracking_uri or default_tracking_uri(cwd)
+    if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
+        uri = f"sqlite:///{(cwd / uri.removeprefix('sqlite:///')).resolve()}"
+    return replace(
+        cfg,
+        out=str((cwd / cfg.out).resolve()),
+        mlflow=replace(cfg.mlflow, tracking_uri=uri),
+    )
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="generate")
+def main(dict_cfg: DictConfig) -> None:
+    """Hydra entry point: config -> :class:`GenerateConfig` -> :func:`run`."""
+    cfg = OmegaConf.to_object(dict_cfg)
+    assert isinstance(cfg, GenerateConfig)
+    summary = run(_absolute(cfg, Path(get_original_cwd())))
+    for motion in summary.motions:
+        print(
+            f"{motion.motion}: {motion.rows} samples in {motion.motion_dir} "
+            f"({len(motion.computed)} shards computed, {len(motion.skipped)} kept), "
+            f"captured {motion.captured}, not {motion.not_captured}, "
+            f"unlabelled {motion.unlabelled}"
+        )
+    print(f"{summary.computed_samples} samples labelled at {summary.samples_per_s:.1f} samples/s")
+
+
+if __name__ == "__main__":
+    main()
+
+
+__all__ = [
+    "connect_ray",
+    "default_tracking_uri",
+    "ensure_experiment",
+    "generation_settings",
+    "main",
+    "run",
+]

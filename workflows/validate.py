@@ -1,0 +1,157 @@
+"""``cap-validate``: check every shard of a dataset; ``repair=true`` regenerates the bad ones.
+
+    cap-validate out=data/generated             # exit 1 and one line per bad file
+    cap-validate out=data/generated repair=true # regenerate exactly those shards
+
+Checks (:func:`capgen.shards.validate_dataset`): each shard opens, has the manifest's
+columns, config hash and schema version, holds exactly its ``sample_id``s (so its row count
+matches the manifest) and the manifest's SHA-256; no shard is missing or extra; no
+``sample_id`` appears twice. A repair deletes the bad shard files and reruns the generation
+of the manifest's config, which keeps every valid shard (see :func:`capgen.generation.generate`).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import IO, Any
+
+import hydra
+import ray
+from hydra.utils import get_original_cwd
+from omegaconf import DictConfig, OmegaConf
+
+from capgen.generation import (
+    Featuriser,
+    GenerationError,
+    GenerationSettings,
+    GenerationSummary,
+    Sampler,
+    generate,
+)
+from capgen.shards import (
+    MANIFEST_NAME,
+    Problem,
+    ShardError,
+    motion_dirs,
+    read_manifest,
+    validate_dataset,
+)
+from workflows.config import CONF_DIR, GenerateConfig, ValidateConfig
+from workflows.generate import connect_ray, generation_settings
+
+
+def settings_from_manifest(manifest: Mapping[str, Any]) -> GenerationSettings:
+    """The generation settings a manifest was written with (from its ``generate_config``)."""
+    plain = manifest.get("generate_config")
+    if not isinstance(plain, Mapping):
+        raise GenerationError(
+            f"manifest of '{manifest.get('motion')}' has no generate_config: it was not "
+            "written by cap-generate, so it cannot be repaired"
+        )
+    cfg = GenerateConfig(
+        motion=str(manifest["motion"]),
+        samples=int(plain["samples"]),
+        seed=int(plain["seed"]),
+        shard_size=int(plain["shard_size"]),
+        robot=dict(plain["robot"]),
+        qp_backend=str(plain["qp_backend"]),
+        dt=float(plain["dt"]),
+    )
+    return generation_settings(cfg)[0]
+
+
+def repair(
+    problems: list[Problem],
+    *,
+    sampler: Sampler | None = None,
+    featuriser: Featuriser | None = None,
+    progress: bool = True,
+) -> GenerationSummary:
+    """Regenerate exactly the shards named by ``problems`` (Ray must be initialised).
+
+    Raises:
+        GenerationError: a manifest is unreadable, or the config it records no longer hashes
+            to its config hash (the code's labeler settings changed: generate anew instead).
+    """
+    by_folder: dict[Path, list[Path]] = {}
+    for problem in problems:
+        folder, name = problem.file.parent, problem.file.name
+        if name == MANIFEST_NAME:
+            try:
+                read_manifest(folder)
+            except ShardError as e:
+                raise GenerationError(f"cannot repair {folder}: {e}") from e
+            by_folder.setdefault(folder, [])
+        elif name.startswith("part-") and name.endswith(".parquet"):
+            by_folder.setdefault(folder, []).append(problem.file)
+        else:
+            raise GenerationError(f"cannot repair {problem}")
+    folders = sorted(by_folder)
+    roots = {folder.parent for folder in folders}
+    if len(roots) != 1:
+        raise GenerationError(f"repair: bad shards under several dataset folders {sorted(roots)}")
+    settings = [settings_from_manifest(read_manifest(folder)) for folder in folders]
+    extra = read_manifest(folders[0]).get("generate_config")
+    for files in by_folder.values():
+        for path in files:
+            path.unlink(missing_ok=True)
+    return generate(
+        settings,
+        roots.pop(),
+        sampler=sampler,
+        featuriser=featuriser,
+        progress=progress,
+        manifest_extra={"generate_config": extra},
+    )
+
+
+def run(
+    cfg: ValidateConfig,
+    *,
+    sampler: Sampler | None = None,
+    featuriser: Featuriser | None = None,
+    stream: IO[str] | None = None,
+) -> list[Problem]:
+    """Validate ``cfg.out`` (and repair it when asked); returns the problems left."""
+    log = stream or sys.stdout
+    out = Path(cfg.out)
+    problems = validate_dataset(out)
+    for problem in problems:
+        print(f"BAD {problem}", file=log)
+    if problems and cfg.repair:
+        started = connect_ray(cfg.ray)
+        try:
+            summary = repair(
+                problems, sampler=sampler, featuriser=featuriser, progress=cfg.progress
+            )
+        finally:
+            if started:
+                ray.shutdown()
+        redone = sum(len(m.computed) for m in summary.motions)
+        print(f"repaired: regenerated {redone} shards", file=log)
+        problems = validate_dataset(out)
+        for problem in problems:
+            print(f"STILL BAD {problem}", file=log)
+    if not problems:
+        n = len(motion_dirs(out))
+        print(f"OK {out}: {n} motion folder{'s' if n != 1 else ''}, every shard valid", file=log)
+    return problems
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="validate")
+def main(dict_cfg: DictConfig) -> None:
+    """Hydra entry point; exits with status 1 when the dataset has problems left."""
+    cfg = OmegaConf.to_object(dict_cfg)
+    assert isinstance(cfg, ValidateConfig)
+    cfg.out = str((Path(get_original_cwd()) / cfg.out).resolve())
+    if run(cfg):
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
+
+
+__all__ = ["main", "repair", "run", "settings_from_manifest"]
