@@ -15,6 +15,7 @@ from capgen.kinodynamics.centroidal_state import CentroidalState
 from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
 from capgen.kinodynamics.optimizer import (
     REASONS,
+    UNDECIDED,
     KinoDynamicOptimizer,
     KinoDynamicResult,
     KinoDynamicSettings,
@@ -46,7 +47,8 @@ class CaptureResult:
     """Label of one capture problem.
 
     Attributes:
-        captured: ``True``/``False``, or ``None`` when the problem could not be evaluated.
+        captured: ``True``/``False``, or ``None`` when the problem could not be evaluated
+            (bad input, a solver failure, an unconverged optimisation that was near rest).
         reason: ``captured``, a rejection reason of the optimiser, or ``invalid:<field>: ...``
             / ``error:<type>`` for problems that could not be evaluated.
         touchdown_s: Touch-down time that captured (one-step), else ``None`` [s].
@@ -164,8 +166,11 @@ class CaptureLabeler:
                 break
         assert best is not None
         touchdown, result = best
+        captured: bool | None = result.feasible
+        if not result.feasible and any(reason in UNDECIDED for _, reason in attempts):
+            captured = None  # some attempt could not tell: no honest negative
         return CaptureResult(
-            captured=result.feasible,
+            captured=captured,
             reason="captured" if result.feasible else result.reason,
             touchdown_s=touchdown if result.feasible else None,
             solve_ms=_ms(t0),

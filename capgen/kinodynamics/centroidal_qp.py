@@ -86,10 +86,12 @@ class QPWorkspace:
         self.eps_abs = eps_abs
 
     def solve(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
-        """Solve ``qp``; returns ``(z, status)`` with status ``solved`` or the solver's name."""
-        if self.backend == "piqp":
-            return self._solve_piqp(qp)
-        return self._solve_proxsuite(qp)
+        """Solve ``qp``; returns ``(z, status)`` with status ``solved`` or the solver's name
+        (``non_finite`` when a solver called a solution with NaN or inf entries solved)."""
+        z, status = self._solve_piqp(qp) if self.backend == "piqp" else self._solve_proxsuite(qp)
+        if status == "solved" and not np.all(np.isfinite(z)):
+            return z, "non_finite"
+        return z, status
 
     def _solve_piqp(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
         lower = np.where(qp.lower <= -1e19, -np.inf, qp.lower)
@@ -133,13 +135,12 @@ class QPWorkspace:
 def _violation(qp: CentroidalQP, z: FloatArray) -> float:
     """Largest violation of the QP's equality and inequality rows (mass-normalised)."""
     cz = qp.C @ z
-    return float(
-        max(
-            np.max(np.abs(qp.A @ z - qp.b), initial=0.0),
-            np.max(qp.lower - cz, initial=0.0),
-            np.max(cz - qp.upper, initial=0.0),
-        )
+    worst = max(
+        np.max(np.abs(qp.A @ z - qp.b), initial=0.0),
+        np.max(qp.lower - cz, initial=0.0),
+        np.max(cz - qp.upper, initial=0.0),
     )
+    return float(worst) if np.all(np.isfinite(z)) else np.inf
 
 
 def _trajectory(
@@ -295,14 +296,17 @@ def _terminal_error(traj: CentroidalTrajectory | None, mass: float) -> float:
         return np.inf
     f_sum = traj.forces[-1].sum(axis=(0, 1)) / mass
     tau = traj.interval_torques()[-1] / mass
-    return float(
-        max(
-            np.max(np.abs(traj.linear_momentum[-1])) / mass,
-            np.max(np.abs(traj.angular_momentum[-1])) / mass,
-            np.max(np.abs(f_sum + GRAVITY)),
-            np.max(np.abs(tau)),
-        )
+    parts = np.concatenate(
+        [
+            np.abs(traj.linear_momentum[-1]) / mass,
+            np.abs(traj.angular_momentum[-1]) / mass,
+            np.abs(f_sum + GRAVITY),
+            np.abs(tau),
+        ]
     )
+    # np.max propagates a NaN (Python's max() would drop it): a NaN is never "at rest"
+    worst = float(np.max(parts))
+    return worst if np.isfinite(worst) else np.inf
 
 
 def _linearization_of(traj: CentroidalTrajectory, mass: float) -> Linearization:

@@ -40,9 +40,13 @@ from capgen.kinodynamics.whole_body import (
 )
 from capgen.robot.robot_model import RobotModel
 
+#: Reasons that decide nothing: the run could not tell (labels ``captured = null``).
+UNDECIDED: frozenset[str] = frozenset({"solver_failed", "dynamics_not_converged"})
+
 #: Reasons a motion can be rejected, in the order they are checked.
 REASONS: tuple[str, ...] = (
     "feasible",
+    "solver_failed",
     "initial_state_unreachable",
     "dynamics_not_converged",
     "dynamics_infeasible",
@@ -231,12 +235,14 @@ class KinoDynamicOptimizer:
         """The centroidal state and the whole-body initial state of a run."""
         robot = self.robot
         if q0 is not None and v0 is not None:
+            if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(v0))):
+                raise ProblemError("q0", "q0 and v0 must be finite")
             pin.computeCentroidalMomentum(robot.model, robot.data, q0, v0)
             hg = robot.data.hg
             state = CentroidalState(
                 np.array(robot.data.com[0]), np.array(hg.linear), np.array(hg.angular)
             )
-            return state, InitialState(q0, v0, 0.0, 0.0, 0.0)
+            return state, _measured_initial_state(robot, schedule, q0, v0)
         if state is None:
             raise ValueError("optimize() needs a centroidal state or both q0 and v0")
         _check_finite(state)
@@ -275,9 +281,11 @@ class KinoDynamicOptimizer:
             run.timings["dynamics"] += t2 - t1
             run.dyn = dyn
             _dynamics_residuals(run.residuals, dyn)
-            if not dyn.found or dyn.trajectory is None:
-                # No converged motion: none was found that comes to rest. If the last iterate
-                # is still far from rest it is counted infeasible, else unresolved.
+            if dyn.reason.startswith("qp_failed") or dyn.trajectory is None:
+                return "solver_failed"  # a numerical failure decides nothing
+            if not dyn.found:
+                # No converged motion within the SQP iterations: if the last iterate is still
+                # far from rest it is counted infeasible, else the run is undecided.
                 far = _far_from_rest(dyn, s.centroidal)
                 return "dynamics_infeasible" if far else "dynamics_not_converged"
             if not dyn.at_rest and s.early_exit:
@@ -398,6 +406,27 @@ def _torque_rows(
                 TorqueRows(m.knot, m.G[selected], m.bias[selected], robot.tau_max[selected])
             )
     return rows
+
+
+def _measured_initial_state(
+    robot: RobotModel, schedule: ContactSchedule, q0: FloatArray, v0: FloatArray
+) -> InitialState:
+    """A given ``(q0, v0)`` with its errors measured like a fitted one: held contacts on their
+    poses (6D error) and still (their spatial velocity, counted as momentum error)."""
+    model, data = robot.model, robot.data
+    pin.computeJointJacobians(model, data, q0)
+    pin.updateFramePlacements(model, data)
+    contact_error = 0.0
+    motion_error = 0.0
+    for contact in schedule.contacts:
+        if not contact.is_active(0.0):
+            continue
+        fid = robot.end_effectors[contact.end_effector].frame_id
+        error = pin.log6(data.oMf[fid].actInv(contact.placement)).vector
+        contact_error = max(contact_error, float(np.max(np.abs(error))))
+        J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL)
+        motion_error = max(motion_error, float(np.max(np.abs(J @ v0))))
+    return InitialState(q0, v0, contact_error, 0.0, motion_error)
 
 
 def _check_finite(state: CentroidalState) -> None:

@@ -11,6 +11,7 @@ import pytest
 from capgen.errors import ProblemError
 from capgen.geometry import mirror_axial, mirror_point, mirror_pose, rotation_from_rpy
 from capgen.kinodynamics.centroidal_problem import GRAVITY
+from capgen.kinodynamics.centroidal_qp import QPWorkspace
 from capgen.kinodynamics.centroidal_state import CentroidalState
 from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
 from capgen.kinodynamics.optimizer import KinoDynamicOptimizer, KinoDynamicResult
@@ -197,3 +198,41 @@ def test_a_nan_problem_does_not_change_later_labels(talos: RobotModel) -> None:
     assert before.residuals.keys() == after.residuals.keys()
     for key, value in before.residuals.items():
         assert after.residuals[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+
+
+class _NaNWorkspace(QPWorkspace):
+    """A real workspace whose solutions come back with a NaN, as a broken solver's would."""
+
+    def _solve_piqp(self, qp):  # type: ignore[no-untyped-def]
+        z, status = super()._solve_piqp(qp)
+        z[0] = math.nan
+        return z, status
+
+
+def test_a_solver_returning_nan_decides_nothing(talos: RobotModel) -> None:
+    """A 'solved' QP with NaN entries is a solver failure: no label, neither True nor False."""
+    from capgen.capture.labeler import CaptureLabeler
+
+    labeler = CaptureLabeler(talos)
+    labeler.optimizer.workspace = _NaNWorkspace()
+    result = labeler.label(
+        {"motion": "zero_step", "stance_foot": "left", "stance_foot_pose": list(FOOT),
+         "com_position": list(COM), "linear_momentum": [0.0, 0.0, 0.0]}
+    )  # fmt: skip
+    assert result.captured is None
+    assert result.reason == "solver_failed"
+
+
+def test_a_given_initial_state_off_its_contact_is_rejected(
+    talos: RobotModel, optimizer: KinoDynamicOptimizer
+) -> None:
+    """(q0, v0) given directly are measured like fitted ones: a foot 3 cm off its pose fails."""
+    schedule = _stance(talos)
+    fitted = optimizer.initial_state(schedule, _state(COM, [0.0, 0.0, 0.0]))
+    shifted = fitted.q.copy()
+    shifted[0] += 0.03  # move the floating base, and with it the foot, 3 cm forward
+    result = optimizer.optimize(schedule, q0=shifted, v0=fitted.v, keep_trajectories=False)
+    assert result.reason == "initial_state_unreachable"
+    assert result.residuals["initial_contact"] > 0.02
+    ok = optimizer.optimize(schedule, q0=fitted.q, v0=fitted.v, keep_trajectories=False)
+    assert ok.feasible, ok.reason
