@@ -185,3 +185,82 @@ __all__ += [
     "ValidateConfig",
     "register_generation_configs",
 ]
+
+
+# --- Training (cap-train, cap-register) --------------------------------------------------------
+
+
+@dataclass
+class TrainConfig:
+    """Configuration of ``cap-train``.
+
+    Attributes:
+        motion: Capture motion or ``all`` for the four (one MLflow child run each).
+        data: Dataset folder (``<data>/<motion>/``), split into train/validation by
+            ``sample_id`` hash.
+        test_data: Separately seeded test dataset folder (``<test_data>/<motion>/``).
+        hidden: Units of each hidden ReLU layer [-].
+        dropout: Dropout between layers [-].
+        learning_rate: Adam step size [-].
+        batch_size: Samples per step [-].
+        max_epochs: Epochs at most per member [-].
+        patience: Epochs without a better validation loss before stopping [-].
+        val_fraction: Share of ``sample_id`` hashes in validation [-].
+        ensemble: Member networks K, their mean probability is used [-].
+        calibrate: Temperature scaling on the validation split.
+        threshold: Probability from which a problem is predicted captured [-].
+        seed: Root seed; member k uses ``seed + k`` [-].
+        num_threads: ``torch.set_num_threads`` during the job (restored after) [-].
+        register: Register the model as ``capturability-<motion>`` and apply the champion
+            rule.
+        accuracy_floor: Test accuracy a version needs to become champion [-].
+        mlflow: MLflow settings (experiment ``captrain``).
+    """
+
+    motion: str = "zero_step"
+    data: str = MISSING
+    test_data: str = MISSING
+    hidden: list[int] = field(default_factory=lambda: [256, 256, 256])
+    dropout: float = 0.1
+    learning_rate: float = 5e-5
+    batch_size: int = 256
+    max_epochs: int = 200
+    patience: int = 10
+    val_fraction: float = 0.2
+    ensemble: int = 1
+    calibrate: bool = True
+    threshold: float = 0.5
+    seed: int = 0
+    num_threads: int = 1
+    register: bool = True
+    accuracy_floor: float = 0.9
+    mlflow: MlflowConfig = field(default_factory=lambda: MlflowConfig(experiment="captrain"))
+
+
+@dataclass
+class RegisterConfig:
+    """Configuration of ``cap-register``: copy a registered model into the shipped folder.
+
+    Attributes:
+        motion: Capture motion or ``all``.
+        version: Registered version to ship (``null``: the ``champion`` alias).
+        out: Folder of shipped models; the model goes to ``<out>/capturability-<motion>``.
+        tracking_uri: MLflow tracking URI (``null``: ``sqlite:///<cwd>/mlruns/mlflow.db``).
+    """
+
+    motion: str = "zero_step"
+    version: int | None = None
+    out: str = "models"
+    tracking_uri: str | None = None
+
+
+def register_training_configs() -> None:
+    """Register ``train_schema`` and ``register_schema`` (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    cs.store(name="register_schema", node=RegisterConfig)
+
+
+register_training_configs()
+
+__all__ += ["RegisterConfig", "TrainConfig", "register_training_configs"]

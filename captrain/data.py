@@ -1,0 +1,133 @@
+"""Labelled capture problems read from :mod:`capgen` shards, and the train/validation split.
+
+A motion folder is validated with :func:`capgen.shards.validate_dataset` before anything is
+read (a bad shard stops training, naming the file), its feature schema version is checked
+against :data:`capgen.features.FEATURE_SCHEMA_VERSION`, then the feature columns and the
+label are read with ``pyarrow.dataset``. Rows whose ``captured`` is null (problems that could
+not be evaluated) are dropped and counted. Rows are sorted by ``sample_id``, so the arrays do
+not depend on shard order.
+
+The split is by a hash of ``sample_id``: a sample is in validation when the first 8 bytes of
+``sha256(sample_id)``, read as a fraction of ``2**64``, are below ``val_fraction``. It is
+stable across runs and machines and does not move a sample when the dataset grows.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow.dataset as pads
+
+from capgen.capture.problem import CaptureMotion
+from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
+from capgen.shards import MANIFEST_NAME, file_sha256, read_manifest, validate_dataset
+from captrain.errors import CaptrainError, FeatureSchemaError, InvalidDatasetError
+
+
+@dataclass(frozen=True)
+class LabelledData:
+    """Features and labels of one motion.
+
+    Attributes:
+        motion: Capture motion.
+        feature_names: Column names of ``features`` (:func:`capgen.features.feature_names`).
+        sample_ids: ``(n,)`` sample ids, sorted.
+        features: ``(n, d)`` inputs in the units of :mod:`capgen.features`.
+        labels: ``(n,)`` ``True`` when captured.
+        dropped_null: Rows dropped because ``captured`` was null.
+        manifest_sha256: SHA-256 of the motion's ``_manifest.json`` (empty if in memory).
+        content_sha256: SHA-256 of the shard hashes listed in the manifest: the identity
+            of the data, whatever the manifest's other entries.
+    """
+
+    motion: str
+    feature_names: tuple[str, ...]
+    sample_ids: npt.NDArray[np.str_]
+    features: npt.NDArray[np.float64]
+    labels: npt.NDArray[np.bool_]
+    dropped_null: int = 0
+    manifest_sha256: str = ""
+    content_sha256: str = ""
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def subset(self, mask: npt.NDArray[np.bool_]) -> LabelledData:
+        """The rows where ``mask`` is true (hashes and counts kept)."""
+        return LabelledData(
+            self.motion,
+            self.feature_names,
+            self.sample_ids[mask],
+            self.features[mask],
+            self.labels[mask],
+            self.dropped_null,
+            self.manifest_sha256,
+            self.content_sha256,
+        )
+
+
+def motion_dir_of(root: Path, motion: str) -> Path:
+    """``root/<motion>`` or ``root`` itself when it is that motion's folder."""
+    root = Path(root)
+    if (root / motion / MANIFEST_NAME).is_file():
+        return root / motion
+    if (root / MANIFEST_NAME).is_file() and read_manifest(root).get("motion") == motion:
+        return root
+    raise CaptrainError(f"no {motion}/{MANIFEST_NAME} under {root}: is it a capgen dataset?")
+
+
+def load_motion(root: Path, motion: str) -> LabelledData:
+    """Validate and read one motion of the dataset at ``root`` (see the module doc)."""
+    names = feature_names(CaptureMotion(motion))
+    folder = motion_dir_of(root, motion)
+    problems = validate_dataset(folder)
+    if problems:
+        raise InvalidDatasetError(str(folder), problems)
+    manifest = read_manifest(folder)
+    version = manifest.get("feature_schema_version")
+    if str(version) != str(FEATURE_SCHEMA_VERSION):
+        raise FeatureSchemaError(f"{folder / MANIFEST_NAME}", FEATURE_SCHEMA_VERSION, version)
+    table = pads.dataset(str(folder), format="parquet").to_table(
+        columns=["sample_id", *names, "captured"]
+    )
+    table = table.sort_by("sample_id")
+    captured = table.column("captured").to_numpy(zero_copy_only=False)
+    keep = np.array([c is not None for c in captured], dtype=bool)
+    features = np.column_stack(
+        [table.column(n).to_numpy().astype(np.float64) for n in names]
+    ).reshape(len(keep), len(names))
+    shard_hashes = "\n".join(str(e["sha256"]) for e in manifest["shards"])
+    return LabelledData(
+        motion=motion,
+        feature_names=names,
+        sample_ids=np.asarray(table.column("sample_id").to_pylist(), dtype=str)[keep],
+        features=features[keep],
+        labels=np.asarray(captured[keep], dtype=bool),
+        dropped_null=int((~keep).sum()),
+        manifest_sha256=file_sha256(folder / MANIFEST_NAME),
+        content_sha256=hashlib.sha256(shard_hashes.encode()).hexdigest(),
+    )
+
+
+def validation_mask(sample_ids: npt.ArrayLike, val_fraction: float) -> npt.NDArray[np.bool_]:
+    """``True`` for the samples in validation (hash of ``sample_id``, see the module doc)."""
+    if not 0.0 < val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")
+    limit = val_fraction * 2.0**64
+    return np.array(
+        [
+            int.from_bytes(hashlib.sha256(str(s).encode()).digest()[:8], "big") < limit
+            for s in np.asarray(sample_ids)
+        ],
+        dtype=bool,
+    )
+
+
+def split(data: LabelledData, val_fraction: float) -> tuple[LabelledData, LabelledData]:
+    """``(train, validation)`` by the hash of ``sample_id``."""
+    val = validation_mask(data.sample_ids, val_fraction)
+    return data.subset(~val), data.subset(val)

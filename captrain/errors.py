@@ -1,0 +1,42 @@
+"""Exceptions of :mod:`captrain`: one root, small subclasses that carry their evidence."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+
+class CaptrainError(Exception):
+    """Root of every error raised by :mod:`captrain`."""
+
+
+class InvalidDatasetError(CaptrainError):
+    """A dataset failed :func:`capgen.shards.validate_dataset`; training refuses it.
+
+    Attributes:
+        problems: One ``"<file>: <reason>"`` line per bad file.
+    """
+
+    def __init__(self, root: str, problems: Sequence[object]) -> None:
+        self.problems = [str(p) for p in problems]
+        lines = "\n  ".join(self.problems)
+        super().__init__(
+            f"dataset {root} failed validation ({len(self.problems)} problems); run "
+            f"`cap-validate out={root} repair=true` or regenerate:\n  {lines}"
+        )
+
+
+class FeatureSchemaError(CaptrainError):
+    """Feature columns or their schema version differ from :mod:`capgen.features`."""
+
+    def __init__(self, what: str, expected: object, actual: object) -> None:
+        self.expected = expected
+        self.actual = actual
+        super().__init__(
+            f"{what}: feature schema mismatch; expected {expected!r} "
+            f"(capgen.features), got {actual!r}. Retrain the model on data of the current "
+            "feature schema, or use the code version the model was trained with."
+        )
+
+
+class ModelNotFoundError(CaptrainError):
+    """No model at a registry URI or local path, and no shipped fallback."""

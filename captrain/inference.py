@@ -1,0 +1,155 @@
+"""Loading a trained classifier for the planner, and predicting probabilities of capture.
+
+:meth:`CapturabilityModel.load` takes a registry URI (``models:/capturability-zero_step@champion``
+or ``models:/capturability-zero_step/3``) or a local path (an MLflow model folder, or a
+folder of :func:`captrain.model.save_classifier`). When the registry has no such model or
+alias it falls back to the shipped copy ``<shipped_dir>/<name>`` (default: the repository's
+``models/``). The loaded model's feature names and feature schema version must equal those
+of :mod:`capgen.features` (else :class:`~captrain.errors.FeatureSchemaError`), and
+:attr:`CapturabilityModel.resolved` records what was loaded.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import mlflow.artifacts
+import mlflow.pyfunc
+import numpy as np
+import numpy.typing as npt
+from mlflow import MlflowClient
+from mlflow.exceptions import MlflowException
+
+from capgen.capture.problem import CaptureMotion
+from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
+from captrain.errors import FeatureSchemaError, ModelNotFoundError
+from captrain.model import SPEC_FILE, CapturabilityClassifier, load_classifier
+from captrain.pyfunc import CapturabilityPyfunc
+
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "models"
+_MODELS_URI = re.compile(r"^models:/(?P<name>[^/@]+)(?:@(?P<alias>[^/]+)|/(?P<version>\d+))$")
+
+
+@dataclass(frozen=True)
+class ResolvedModel:
+    """Which model a load resolved to.
+
+    Attributes:
+        requested: The URI or path asked for.
+        source: ``registry``, ``local`` or ``shipped`` (the fallback).
+        location: What was loaded: ``models:/<name>/<version>`` or a folder.
+        name: Registered name, when known.
+        version: Registered version, when loaded from the registry.
+        run_id: MLflow run that logged it, when known.
+    """
+
+    requested: str
+    source: str
+    location: str
+    name: str | None = None
+    version: str | None = None
+    run_id: str | None = None
+
+
+class CapturabilityModel:
+    """A classifier checked against :mod:`capgen.features`, for numpy batches."""
+
+    def __init__(self, classifier: CapturabilityClassifier, resolved: ResolvedModel) -> None:
+        check_feature_schema(classifier, resolved.location)
+        self.classifier = classifier.eval()
+        self.resolved = resolved
+
+    @property
+    def motion(self) -> str:
+        return self.classifier.spec.motion
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        return self.classifier.spec.feature_names
+
+    def predict_proba(self, features: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Probability of capture of each row of ``features`` ``(n, d)`` (or one row)."""
+        return self.classifier.predict_proba(features)
+
+    @classmethod
+    def load(
+        cls,
+        uri_or_path: str | Path,
+        *,
+        tracking_uri: str | None = None,
+        shipped_dir: Path = SHIPPED_DIR,
+    ) -> CapturabilityModel:
+        """Load by registry URI or local path (see the module doc)."""
+        text = str(uri_or_path)
+        match = _MODELS_URI.match(text)
+        if match is None:
+            if text.startswith("models:/"):
+                raise ModelNotFoundError(
+                    f"{text}: expected models:/<name>@<alias> or models:/<name>/<version>"
+                )
+            return cls(_load_folder(Path(text)), ResolvedModel(text, "local", text))
+        name = match["name"]
+        resolved = _resolve(text, name, match["alias"], match["version"], tracking_uri)
+        if resolved is None:
+            fallback = Path(shipped_dir) / name
+            if not fallback.is_dir():
+                raise ModelNotFoundError(
+                    f"{text}: not in the registry at {tracking_uri or mlflow.get_tracking_uri()} "
+                    f"and no shipped model at {fallback}"
+                )
+            return cls(_load_folder(fallback), ResolvedModel(text, "shipped", str(fallback), name))
+        client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
+        source = client.get_model_version_download_uri(name, str(resolved.version))
+        local = mlflow.artifacts.download_artifacts(artifact_uri=source, tracking_uri=tracking_uri)
+        return cls(_load_folder(Path(local)), resolved)
+
+
+def _resolve(
+    requested: str, name: str, alias: str | None, version: str | None, tracking_uri: str | None
+) -> ResolvedModel | None:
+    """The registry version a URI stands for, or None when the registry has none."""
+    client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
+    try:
+        if alias is not None:
+            mv = client.get_model_version_by_alias(name, alias)
+        else:
+            mv = client.get_model_version(name, str(version))
+    except MlflowException:
+        return None
+    location = f"models:/{name}/{mv.version}"
+    return ResolvedModel(requested, "registry", location, name, str(mv.version), mv.run_id)
+
+
+def _load_folder(folder: Path) -> CapturabilityClassifier:
+    """A classifier from an MLflow pyfunc folder or a :func:`save_classifier` folder."""
+    if (folder / SPEC_FILE).is_file():
+        return load_classifier(folder)
+    if not (folder / "MLmodel").is_file():
+        raise ModelNotFoundError(f"{folder}: neither an MLflow model (MLmodel) nor {SPEC_FILE}")
+    pyfunc = mlflow.pyfunc.load_model(str(folder))
+    inner = pyfunc.unwrap_python_model()
+    if not isinstance(inner, CapturabilityPyfunc):
+        raise ModelNotFoundError(f"{folder}: not a capturability model ({type(inner).__name__})")
+    signature = pyfunc.metadata.get_input_schema()
+    if (
+        signature is not None
+        and tuple(signature.input_names()) != inner.classifier.spec.feature_names
+    ):
+        raise FeatureSchemaError(
+            f"{folder} signature", inner.classifier.spec.feature_names, signature.input_names()
+        )
+    return inner.classifier
+
+
+def check_feature_schema(classifier: CapturabilityClassifier, where: str) -> None:
+    """Raise :class:`FeatureSchemaError` unless the model's inputs are today's features."""
+    spec = classifier.spec
+    if spec.feature_schema_version != FEATURE_SCHEMA_VERSION:
+        raise FeatureSchemaError(
+            f"{where} feature_schema_version", FEATURE_SCHEMA_VERSION, spec.feature_schema_version
+        )
+    expected = feature_names(CaptureMotion(spec.motion))
+    if tuple(spec.feature_names) != expected:
+        raise FeatureSchemaError(f"{where} feature names", list(expected), list(spec.feature_names))

@@ -1,0 +1,175 @@
+"""Test-set metrics of a binary classifier: pure numpy, no plotting.
+
+Precision, recall and accuracy come with 95 % Wilson score intervals; ROC AUC is the
+Mann-Whitney statistic (ties count one half); the Brier score is the mean squared error of
+the probability; the expected calibration error (ECE) is
+``sum_b n_b / n * |accuracy_b - confidence_b|`` over equal-width probability bins.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+Z_95 = 1.959963984540054  # standard normal quantile of 0.975
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (``(0, 1)`` when ``trials == 0``)."""
+    if trials < 0 or not 0 <= successes <= trials:
+        raise ValueError(f"need 0 <= successes <= trials, got {successes}/{trials}")
+    if trials == 0:
+        return 0.0, 1.0
+    p = successes / trials
+    z2n = z * z / trials
+    centre = (p + z2n / 2.0) / (1.0 + z2n)
+    half = z * np.sqrt(p * (1.0 - p) / trials + z2n / (4.0 * trials)) / (1.0 + z2n)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def roc_auc(labels: npt.ArrayLike, scores: npt.ArrayLike) -> float:
+    """Area under the ROC curve (NaN when only one class is present)."""
+    y = np.asarray(labels, dtype=bool)
+    s = np.asarray(scores, dtype=float)
+    n_pos, n_neg = int(y.sum()), int((~y).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    ranks = _average_ranks(s)
+    return float((ranks[y].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
+
+
+def _average_ranks(values: FloatArray) -> FloatArray:
+    """Ranks from 1, ties sharing their mean rank."""
+    order = np.argsort(values, kind="mergesort")
+    sorted_values = values[order]
+    ranks = np.empty(len(values))
+    start = 0
+    while start < len(values):
+        stop = start + 1
+        while stop < len(values) and sorted_values[stop] == sorted_values[start]:
+            stop += 1
+        ranks[order[start:stop]] = (start + stop + 1) / 2.0
+        start = stop
+    return ranks
+
+
+def roc_curve(labels: npt.ArrayLike, scores: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """False and true positive rates at every distinct threshold, from (0, 0) to (1, 1)."""
+    y = np.asarray(labels, dtype=bool)
+    s = np.asarray(scores, dtype=float)
+    thresholds = np.unique(s)[::-1]
+    tp = np.array([(y & (s >= t)).sum() for t in thresholds], dtype=float)
+    fp = np.array([(~y & (s >= t)).sum() for t in thresholds], dtype=float)
+    tpr = np.concatenate([[0.0], tp / max(int(y.sum()), 1)])
+    fpr = np.concatenate([[0.0], fp / max(int((~y).sum()), 1)])
+    return fpr, tpr
+
+
+def brier_score(labels: npt.ArrayLike, probabilities: npt.ArrayLike) -> float:
+    """Mean squared difference of probability and label."""
+    y = np.asarray(labels, dtype=float)
+    return float(np.mean((np.asarray(probabilities, dtype=float) - y) ** 2))
+
+
+@dataclass(frozen=True)
+class Reliability:
+    """Per-bin calibration: bin edges, mean confidence, observed frequency and count."""
+
+    edges: FloatArray
+    confidence: FloatArray  # NaN for empty bins
+    frequency: FloatArray  # NaN for empty bins
+    count: npt.NDArray[np.int64]
+
+
+def reliability(labels: npt.ArrayLike, probabilities: npt.ArrayLike, bins: int = 10) -> Reliability:
+    """Equal-width bins of the predicted probability (the last bin includes 1)."""
+    y = np.asarray(labels, dtype=float)
+    p = np.asarray(probabilities, dtype=float)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    index = np.clip(np.digitize(p, edges[1:-1], right=False), 0, bins - 1)
+    count = np.bincount(index, minlength=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        confidence = np.bincount(index, weights=p, minlength=bins) / count
+        frequency = np.bincount(index, weights=y, minlength=bins) / count
+    return Reliability(edges, confidence, frequency, count)
+
+
+def expected_calibration_error(
+    labels: npt.ArrayLike, probabilities: npt.ArrayLike, bins: int = 10
+) -> float:
+    """``sum_b n_b / n |frequency_b - confidence_b|`` over non-empty bins."""
+    r = reliability(labels, probabilities, bins)
+    full = r.count > 0
+    gaps = np.abs(r.frequency[full] - r.confidence[full])
+    return float(np.sum(r.count[full] * gaps) / np.sum(r.count))
+
+
+@dataclass(frozen=True)
+class ClassificationReport:
+    """Metrics of probabilities against labels at a decision threshold.
+
+    Intervals are 95 % Wilson intervals; ``precision`` is NaN when nothing is predicted
+    captured, ``recall`` when nothing is captured.
+    """
+
+    n: int
+    tp: int
+    fp: int
+    tn: int
+    fn: int
+    accuracy: float
+    accuracy_ci: tuple[float, float]
+    precision: float
+    precision_ci: tuple[float, float]
+    recall: float
+    recall_ci: tuple[float, float]
+    roc_auc: float
+    brier: float
+    ece: float
+
+    def as_metrics(self, prefix: str = "test_") -> dict[str, float]:
+        """Flat ``{name: value}`` for MLflow (intervals as ``_lo``/``_hi``)."""
+        out: dict[str, float] = {}
+        for name in ("accuracy", "precision", "recall"):
+            lo, hi = getattr(self, f"{name}_ci")
+            out |= {f"{prefix}{name}": getattr(self, name)}
+            out |= {f"{prefix}{name}_ci95_lo": lo, f"{prefix}{name}_ci95_hi": hi}
+        out |= {f"{prefix}roc_auc": self.roc_auc, f"{prefix}brier": self.brier}
+        out |= {f"{prefix}ece": self.ece, f"{prefix}n": float(self.n)}
+        return out
+
+
+def classification_report(
+    labels: npt.ArrayLike, probabilities: npt.ArrayLike, threshold: float = 0.5, bins: int = 10
+) -> ClassificationReport:
+    """All test metrics of ``probabilities`` (captured when ``>= threshold``)."""
+    y = np.asarray(labels, dtype=bool)
+    p = np.asarray(probabilities, dtype=float)
+    predicted = p >= threshold
+    tp, fp = int((predicted & y).sum()), int((predicted & ~y).sum())
+    tn, fn = int((~predicted & ~y).sum()), int((~predicted & y).sum())
+    n = len(y)
+
+    def ratio(k: int, m: int) -> float:
+        return k / m if m else float("nan")
+
+    return ClassificationReport(
+        n=n,
+        tp=tp,
+        fp=fp,
+        tn=tn,
+        fn=fn,
+        accuracy=ratio(tp + tn, n),
+        accuracy_ci=wilson_interval(tp + tn, n),
+        precision=ratio(tp, tp + fp),
+        precision_ci=wilson_interval(tp, tp + fp),
+        recall=ratio(tp, tp + fn),
+        recall_ci=wilson_interval(tp, tp + fn),
+        roc_auc=roc_auc(y, p),
+        brier=brier_score(y, p),
+        ece=expected_calibration_error(y, p, bins),
+    )

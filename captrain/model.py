@@ -1,0 +1,151 @@
+"""The capturability classifier: normalised inputs, K fully connected networks, a temperature.
+
+Each member is the paper's fully connected network (ReLU hidden layers, dropout between
+them, one logit out). The classifier holds the input normalisation ``z = (x - mean) / std``
+(fitted on the training split) and the temperature ``T`` as buffers, so they are saved and
+loaded with the weights. Its probability is ``sigmoid(logit(p_bar) / T)`` where ``p_bar`` is
+the members' mean probability (for one member, its logit is used directly).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from torch import nn
+
+WEIGHTS_FILE = "classifier.pt"
+SPEC_FILE = "spec.json"
+_EPS = 1e-7
+
+
+@dataclass(frozen=True)
+class ClassifierSpec:
+    """What fixes the shape of a classifier and the meaning of its inputs.
+
+    Attributes:
+        motion: Capture motion.
+        feature_names: Input column names, in order.
+        feature_schema_version: :data:`capgen.features.FEATURE_SCHEMA_VERSION` at training.
+        hidden: Units of each hidden layer.
+        dropout: Dropout probability between layers.
+        ensemble: Number of member networks K.
+    """
+
+    motion: str
+    feature_names: tuple[str, ...]
+    feature_schema_version: int
+    hidden: tuple[int, ...] = (256, 256, 256)
+    dropout: float = 0.1
+    ensemble: int = 1
+
+    def __post_init__(self) -> None:
+        if self.ensemble < 1:
+            raise ValueError(f"ensemble must be >= 1, got {self.ensemble}")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden must be positive layer sizes, got {self.hidden}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+
+
+def mlp(inputs: int, hidden: Sequence[int], dropout: float) -> nn.Sequential:
+    """``Linear -> ReLU -> Dropout`` per hidden layer, then ``Linear`` to one logit."""
+    layers: list[nn.Module] = []
+    width = inputs
+    for units in hidden:
+        layers += [nn.Linear(width, units), nn.ReLU(), nn.Dropout(dropout)]
+        width = units
+    layers.append(nn.Linear(width, 1))
+    return nn.Sequential(*layers)
+
+
+class CapturabilityClassifier(nn.Module):
+    """Raw features ``(n, d)`` in, calibrated logits ``(n,)`` out (see the module doc)."""
+
+    mean: torch.Tensor
+    std: torch.Tensor
+    temperature: torch.Tensor
+
+    def __init__(self, spec: ClassifierSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        d = len(spec.feature_names)
+        self.members = nn.ModuleList(
+            mlp(d, spec.hidden, spec.dropout) for _ in range(spec.ensemble)
+        )
+        self.register_buffer("mean", torch.zeros(d, dtype=torch.float64))
+        self.register_buffer("std", torch.ones(d, dtype=torch.float64))
+        self.register_buffer("temperature", torch.ones((), dtype=torch.float64))
+
+    def set_normalisation(self, features: npt.NDArray[np.float64]) -> None:
+        """Fit ``mean`` and ``std`` on training features (a constant column keeps std 1)."""
+        mean = features.mean(axis=0)
+        std = features.std(axis=0)
+        std = np.where(std > 1e-12, std, 1.0)
+        self.mean.copy_(torch.as_tensor(mean))
+        self.std.copy_(torch.as_tensor(std))
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x.double() - self.mean) / self.std).float()
+
+    def member_logits(self, x: torch.Tensor) -> torch.Tensor:
+        """``(K, n)`` uncalibrated logits of the members."""
+        z = self.normalise(x)
+        return torch.stack([m(z).squeeze(-1) for m in self.members])
+
+    def uncalibrated_logits(self, x: torch.Tensor) -> torch.Tensor:
+        """``(n,)`` logit of the members' mean probability."""
+        logits = self.member_logits(x)
+        if len(self.members) == 1:
+            return logits[0]
+        p = torch.sigmoid(logits).mean(dim=0).clamp(_EPS, 1.0 - _EPS)
+        return torch.log(p) - torch.log1p(-p)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.uncalibrated_logits(x) / self.temperature.float()
+
+    @torch.no_grad()
+    def predict_proba(self, features: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Calibrated probability of capture of a batch ``(n, d)`` (or one row ``(d,)``)."""
+        x = torch.as_tensor(np.atleast_2d(np.array(features, dtype=np.float64)))
+        if x.shape[1] != len(self.spec.feature_names):
+            raise ValueError(
+                f"expected {len(self.spec.feature_names)} feature columns "
+                f"{list(self.spec.feature_names)}, got {x.shape[1]}"
+            )
+        was_training = self.training
+        self.eval()
+        try:
+            return torch.sigmoid(self(x)).double().numpy()
+        finally:
+            self.train(was_training)
+
+
+def save_classifier(classifier: CapturabilityClassifier, folder: Path) -> Path:
+    """Write ``spec.json`` and ``classifier.pt`` (a plain ``state_dict``) into ``folder``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / SPEC_FILE).write_text(json.dumps(asdict(classifier.spec), indent=1) + "\n")
+    torch.save(classifier.state_dict(), folder / WEIGHTS_FILE)
+    return folder
+
+
+def load_spec(folder: Path) -> ClassifierSpec:
+    """The :class:`ClassifierSpec` saved in ``folder``."""
+    raw = json.loads((Path(folder) / SPEC_FILE).read_text())
+    raw["feature_names"] = tuple(raw["feature_names"])
+    raw["hidden"] = tuple(raw["hidden"])
+    return ClassifierSpec(**raw)
+
+
+def load_classifier(folder: Path) -> CapturabilityClassifier:
+    """A classifier saved by :func:`save_classifier`, in eval mode."""
+    classifier = CapturabilityClassifier(load_spec(folder))
+    state = torch.load(Path(folder) / WEIGHTS_FILE, weights_only=True)
+    classifier.load_state_dict(state)
+    return classifier.eval()

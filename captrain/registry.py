@@ -1,0 +1,151 @@
+"""Logging the classifier to MLflow, registering it and moving the ``champion`` alias.
+
+The model is logged as a :class:`captrain.pyfunc.CapturabilityPyfunc` with a column
+signature (the feature names), an input example of two rows and explicit pip requirements
+(no environment inference subprocess), and registered as ``capturability-<motion>``. Each
+version carries the tags ``test_accuracy``, ``test_set_sha256``, ``feature_schema_version``
+and ``motion``.
+
+Champion rule: the alias moves to the new version only if its test accuracy is at least
+``floor`` and at least the current champion's on the same test set (same
+``test_set_sha256``). A champion scored on another test set cannot be compared, so the alias
+stays; the decision and its reason are returned (and tagged on the run by the caller).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import mlflow
+import mlflow.pyfunc
+import pandas as pd
+from mlflow import MlflowClient
+from mlflow.exceptions import MlflowException
+from mlflow.models import infer_signature
+
+from captrain.model import CapturabilityClassifier, save_classifier
+from captrain.pyfunc import ARTIFACT_KEY, CapturabilityPyfunc
+
+CHAMPION = "champion"
+TAG_ACCURACY = "test_accuracy"
+TAG_TEST_SHA = "test_set_sha256"
+
+
+def registered_name(motion: str) -> str:
+    """Registry name of a motion's classifier."""
+    return f"capturability-{motion}"
+
+
+def _requirements() -> list[str]:
+    names = ("mlflow", "torch", "numpy", "pandas", "capture-planner")
+    out = []
+    for name in names:
+        try:
+            out.append(f"{name}=={importlib.metadata.version(name)}")
+        except importlib.metadata.PackageNotFoundError:
+            out.append(name)
+    return out
+
+
+@dataclass(frozen=True)
+class LoggedModel:
+    """Where a logged model went: its URI in the run and its registered version (or None)."""
+
+    model_uri: str
+    version: str | None
+
+
+def log_classifier(
+    classifier: CapturabilityClassifier,
+    example: pd.DataFrame,
+    registered_model_name: str | None,
+    tags: dict[str, str],
+) -> LoggedModel:
+    """Log ``classifier`` to the active run as ``model`` and register it when asked."""
+    if len(example) < 2:
+        raise ValueError(
+            f"input example needs >= 2 rows (batch-1 examples pin shapes), got {len(example)}"
+        )
+    names = list(classifier.spec.feature_names)
+    example = example[names].astype("float64")
+    signature = infer_signature(example, classifier.predict_proba(example.to_numpy()))
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = save_classifier(classifier, Path(tmp) / "classifier")
+        info = mlflow.pyfunc.log_model(
+            name="model",
+            python_model=CapturabilityPyfunc(),
+            artifacts={ARTIFACT_KEY: str(folder)},
+            signature=signature,
+            input_example=example,
+            pip_requirements=_requirements(),
+            registered_model_name=registered_model_name,
+            metadata={
+                "motion": classifier.spec.motion,
+                "feature_names": names,
+                "feature_schema_version": classifier.spec.feature_schema_version,
+            },
+        )
+    version = info.registered_model_version
+    if registered_model_name is not None and version is not None:
+        client = MlflowClient()
+        for key, value in tags.items():
+            client.set_model_version_tag(registered_model_name, str(version), key, value)
+    return LoggedModel(info.model_uri, None if version is None else str(version))
+
+
+@dataclass(frozen=True)
+class PromotionDecision:
+    """Whether the new version became champion, and why (or why not)."""
+
+    promoted: bool
+    reason: str
+    previous_version: str | None
+
+
+def champion_version(client: MlflowClient, name: str) -> str | None:
+    """The version the ``champion`` alias points to, or None."""
+    try:
+        return str(client.get_model_version_by_alias(name, CHAMPION).version)
+    except MlflowException:
+        return None
+
+
+def promote_if_better(
+    client: MlflowClient,
+    name: str,
+    version: str,
+    test_accuracy: float,
+    test_set_sha256: str,
+    floor: float,
+) -> PromotionDecision:
+    """Apply the champion rule (module doc) and move the alias when it allows."""
+    current = champion_version(client, name)
+    if test_accuracy < floor:
+        return PromotionDecision(
+            False, f"test accuracy {test_accuracy:.4f} is below the floor {floor:.4f}", current
+        )
+    if current is not None:
+        tags = client.get_model_version(name, current).tags
+        if tags.get(TAG_TEST_SHA) != test_set_sha256:
+            return PromotionDecision(
+                False,
+                f"champion v{current} was scored on test set {tags.get(TAG_TEST_SHA)}, this "
+                f"model on {test_set_sha256}: not comparable; promote by hand if intended",
+                current,
+            )
+        best = float(tags.get(TAG_ACCURACY, "nan"))
+        if not test_accuracy >= best:
+            return PromotionDecision(
+                False,
+                f"test accuracy {test_accuracy:.4f} is below champion v{current}'s {best:.4f} "
+                "on the same test set",
+                current,
+            )
+    client.set_registered_model_alias(name, CHAMPION, version)
+    why = "no champion yet" if current is None else f"at least champion v{current}'s accuracy"
+    return PromotionDecision(
+        True, f"test accuracy {test_accuracy:.4f} >= floor {floor:.4f}, {why}", current
+    )

@@ -1,0 +1,231 @@
+"""Training: hash split, K members with early stopping, temperature scaling, test metrics.
+
+:func:`train` is pure (no MLflow): it takes the labelled data, returns a :class:`TrainResult`
+and reports each epoch through an optional callback. Every member is trained under its own
+seed inside :func:`torch.random.fork_rng`, so the global torch RNG is left as it was and a
+run is reproducible from ``settings.seed``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from scipy.optimize import minimize_scalar
+from torch import nn
+
+from capgen.features import FEATURE_SCHEMA_VERSION
+from captrain.data import LabelledData, split
+from captrain.errors import CaptrainError
+from captrain.metrics import ClassificationReport, classification_report
+from captrain.model import CapturabilityClassifier, ClassifierSpec
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Hyper-parameters of one training (values of ``conf/train.yaml``).
+
+    Attributes:
+        hidden: Units of the hidden ReLU layers (the original code: 3 layers of 160-256).
+        dropout: Dropout between layers (paper: 0.1).
+        learning_rate: Adam step size (paper: 5e-5).
+        batch_size: Samples per step.
+        max_epochs: Epochs at most per member.
+        patience: Epochs without a better validation loss before stopping.
+        val_fraction: Share of ``sample_id`` hashes in validation.
+        ensemble: Member networks K (their mean probability is used).
+        calibrate: Fit the temperature on the validation split.
+        threshold: Probability at or above which a problem is predicted captured.
+        seed: Root seed; member k uses ``seed + k``.
+    """
+
+    hidden: tuple[int, ...] = (256, 256, 256)
+    dropout: float = 0.1
+    learning_rate: float = 5e-5
+    batch_size: int = 256
+    max_epochs: int = 200
+    patience: int = 10
+    val_fraction: float = 0.2
+    ensemble: int = 1
+    calibrate: bool = True
+    threshold: float = 0.5
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class EpochLog:
+    """Losses (mean binary cross-entropy) and accuracies of one member after one epoch."""
+
+    member: int
+    epoch: int
+    train_loss: float
+    train_accuracy: float
+    val_loss: float
+    val_accuracy: float
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """A trained classifier and what was measured on the way.
+
+    Attributes:
+        classifier: The calibrated classifier (eval mode).
+        history: Every member's epochs, in order.
+        best_epochs: Per member, the epoch whose weights were kept.
+        temperature: Fitted temperature (1 when not calibrated).
+        n_train, n_val: Rows of the splits.
+        test: Metrics on the test set.
+        test_labels, test_probabilities: What the metrics were computed from (for plots).
+    """
+
+    classifier: CapturabilityClassifier
+    history: list[EpochLog]
+    best_epochs: list[int]
+    temperature: float
+    n_train: int
+    n_val: int
+    test: ClassificationReport
+    test_labels: npt.NDArray[np.bool_] = field(repr=False)
+    test_probabilities: npt.NDArray[np.float64] = field(repr=False)
+
+
+EpochCallback = Callable[[EpochLog], None]
+
+
+def train(
+    settings: TrainSettings,
+    data: LabelledData,
+    test_data: LabelledData,
+    on_epoch: EpochCallback | None = None,
+) -> TrainResult:
+    """Split ``data`` by ``sample_id`` hash, train, calibrate and evaluate on ``test_data``."""
+    if test_data.feature_names != data.feature_names:
+        raise CaptrainError(
+            f"test features {test_data.feature_names} differ from {data.feature_names}"
+        )
+    train_split, val_split = split(data, settings.val_fraction)
+    if len(train_split) == 0 or len(val_split) == 0:
+        raise CaptrainError(f"{len(data)} rows give an empty train or validation split")
+    spec = ClassifierSpec(
+        data.motion,
+        data.feature_names,
+        FEATURE_SCHEMA_VERSION,
+        tuple(settings.hidden),
+        settings.dropout,
+        settings.ensemble,
+    )
+    with torch.random.fork_rng(devices=[]):  # construction draws initial weights
+        torch.manual_seed(settings.seed)
+        classifier = CapturabilityClassifier(spec)
+    classifier.set_normalisation(train_split.features)
+    history: list[EpochLog] = []
+    best_epochs = [
+        _fit_member(classifier, k, settings, train_split, val_split, history, on_epoch)
+        for k in range(settings.ensemble)
+    ]
+    classifier.eval()
+    temperature = _calibrate(classifier, val_split) if settings.calibrate else 1.0
+    classifier.temperature.fill_(temperature)
+    probabilities = classifier.predict_proba(test_data.features)
+    return TrainResult(
+        classifier=classifier,
+        history=history,
+        best_epochs=best_epochs,
+        temperature=temperature,
+        n_train=len(train_split),
+        n_val=len(val_split),
+        test=classification_report(test_data.labels, probabilities, settings.threshold),
+        test_labels=test_data.labels,
+        test_probabilities=probabilities,
+    )
+
+
+def _tensors(data: LabelledData) -> tuple[torch.Tensor, torch.Tensor]:
+    return torch.as_tensor(data.features), torch.as_tensor(data.labels, dtype=torch.float32)
+
+
+def _fit_member(
+    classifier: CapturabilityClassifier,
+    k: int,
+    settings: TrainSettings,
+    train_split: LabelledData,
+    val_split: LabelledData,
+    history: list[EpochLog],
+    on_epoch: EpochCallback | None,
+) -> int:
+    """Train member ``k`` with early stopping; keeps its best weights; returns that epoch."""
+    member = classifier.members[k]
+    x_train, y_train = _tensors(train_split)
+    z_train = classifier.normalise(x_train)
+    z_val = classifier.normalise(_tensors(val_split)[0])
+    y_val = _tensors(val_split)[1]
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(settings.seed + k)
+        for layer in member.modules():
+            if isinstance(layer, nn.Linear):
+                layer.reset_parameters()
+        generator = torch.Generator().manual_seed(settings.seed + k)
+        optimiser = torch.optim.Adam(member.parameters(), lr=settings.learning_rate)
+        best = (float("inf"), 0, {n: t.clone() for n, t in member.state_dict().items()})
+        for epoch in range(1, settings.max_epochs + 1):
+            train_loss, train_acc = _epoch(member, optimiser, z_train, y_train, settings, generator)
+            val_loss, val_acc = _evaluate(member, z_val, y_val)
+            log = EpochLog(k, epoch, train_loss, train_acc, val_loss, val_acc)
+            history.append(log)
+            if on_epoch is not None:
+                on_epoch(log)
+            if val_loss < best[0]:
+                best = (val_loss, epoch, {n: t.clone() for n, t in member.state_dict().items()})
+            elif epoch - best[1] >= settings.patience:
+                break
+    member.load_state_dict(best[2])
+    return best[1]
+
+
+def _epoch(
+    member: nn.Module,
+    optimiser: torch.optim.Optimizer,
+    z: torch.Tensor,
+    y: torch.Tensor,
+    settings: TrainSettings,
+    generator: torch.Generator,
+) -> tuple[float, float]:
+    """One pass over shuffled mini-batches; returns (mean loss, accuracy) seen in training."""
+    member.train()
+    loss_fn = nn.BCEWithLogitsLoss(reduction="sum")
+    total_loss, correct = 0.0, 0
+    for batch in torch.randperm(len(y), generator=generator).split(settings.batch_size):
+        logits = member(z[batch]).squeeze(-1)
+        loss = loss_fn(logits, y[batch])
+        optimiser.zero_grad()
+        (loss / len(batch)).backward()
+        optimiser.step()
+        total_loss += float(loss.detach())
+        correct += int(((logits >= 0) == (y[batch] > 0.5)).sum())
+    return total_loss / len(y), correct / len(y)
+
+
+@torch.no_grad()
+def _evaluate(member: nn.Module, z: torch.Tensor, y: torch.Tensor) -> tuple[float, float]:
+    member.eval()
+    logits = member(z).squeeze(-1)
+    loss = nn.functional.binary_cross_entropy_with_logits(logits, y)
+    return float(loss), float(((logits >= 0) == (y > 0.5)).float().mean())
+
+
+@torch.no_grad()
+def _calibrate(classifier: CapturabilityClassifier, val_split: LabelledData) -> float:
+    """Temperature minimising the validation negative log-likelihood (``T`` in [0.05, 20])."""
+    x, y = _tensors(val_split)
+    logits = classifier.uncalibrated_logits(x).double().numpy()
+    labels = y.double().numpy()
+
+    def nll(log_t: float) -> float:
+        scaled = logits / np.exp(log_t)
+        return float(np.mean(np.logaddexp(0.0, scaled) - labels * scaled))
+
+    solution = minimize_scalar(nll, bounds=(np.log(0.05), np.log(20.0)), method="bounded")
+    return float(np.exp(solution.x))

@@ -1,0 +1,38 @@
+# cap-train: train the capturability classifier. Schema: workflows/config.py TrainConfig.
+#   cap-train motion=zero_step data=data/capture-v1/train test_data=data/capture-v1/test
+#   cap-train motion=all data=... test_data=...
+#   cap-train -m motion=zero_step data=... test_data=... ensemble=1,5   # one MLflow run per job
+defaults:
+  - train_schema
+  - _self_
+
+motion: zero_step         # zero_step | one_step_foot | one_step_palm_same | one_step_palm_opposite | all
+data: ???                 # dataset folder <data>/<motion>/ (train + validation by sample_id hash)
+test_data: ???            # separately seeded test dataset <test_data>/<motion>/
+hidden: [256, 256, 256]   # [-] units of the hidden ReLU layers (original code: 3 layers of 160-256)
+dropout: 0.1              # [-] between layers (paper)
+learning_rate: 5.0e-5     # [-] Adam (paper)
+batch_size: 256           # [-]
+max_epochs: 200           # [-] per member
+patience: 10              # [-] epochs without a better validation loss
+val_fraction: 0.2         # [-] share of sample_id hashes in validation
+ensemble: 1               # [-] K networks, mean probability
+calibrate: true           # temperature scaling on the validation split
+threshold: 0.5            # [-] predicted captured when probability >= threshold
+seed: 0                   # [-] member k uses seed + k
+num_threads: 1            # [-] torch.set_num_threads for the job (restored after)
+register: true            # register capturability-<motion>, apply the champion rule
+accuracy_floor: 0.9       # [-] test accuracy needed to become champion
+
+mlflow:
+  tracking_uri: null      # null: sqlite:///<cwd>/mlruns/mlflow.db; or http://server:5000
+  experiment: captrain
+  run_name: null          # null: train-<motion>
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/train/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/train/${now:%Y-%m-%d}/${now:%H-%M-%S}

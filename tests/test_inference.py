@@ -1,0 +1,125 @@
+"""Loading classifiers for the planner: registry URI, local folders, the shipped fallback,
+the feature schema check and batch predictions.
+
+One small model is trained on synthetic capgen-format shards and registered in a real
+temporary MLflow SQLite store; the loaded models are compared with the plain MLflow pyfunc.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import mlflow.pyfunc
+import numpy as np
+import pandas as pd
+import pytest
+
+from capgen.capture.problem import CaptureMotion
+from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
+from captrain.errors import FeatureSchemaError, ModelNotFoundError
+from captrain.inference import CapturabilityModel
+from captrain.model import CapturabilityClassifier, save_classifier
+from captrain.synthetic import write_synthetic_dataset
+from workflows import register as register_cli
+from workflows import train as train_cli
+from workflows.config import MlflowConfig, RegisterConfig, TrainConfig
+
+URI = "models:/capturability-zero_step@champion"
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
+    """A tracking URI holding ``capturability-zero_step`` v1 as champion, and a batch."""
+    root = tmp_path_factory.mktemp("inference")
+    write_synthetic_dataset(root / "train", samples=300, seed=3, shard_size=150)
+    write_synthetic_dataset(root / "test", samples=100, seed=4, shard_size=100)
+    uri = f"sqlite:///{root / 'mlflow.db'}"
+    cfg = TrainConfig(
+        data=str(root / "train"),
+        test_data=str(root / "test"),
+        hidden=[16, 16],
+        learning_rate=3e-3,
+        batch_size=64,
+        max_epochs=15,
+        accuracy_floor=0.0,
+        mlflow=MlflowConfig(tracking_uri=uri, experiment="captrain"),
+    )
+    (outcome,) = train_cli.run(cfg)
+    assert outcome.promotion is not None and outcome.promotion.promoted
+    return uri, root
+
+
+@pytest.fixture(scope="module")
+def empty_store(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """A tracking URI of a store with no registered model."""
+    return f"sqlite:///{tmp_path_factory.mktemp('empty') / 'mlflow.db'}"
+
+
+def _batch(n: int = 5) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    x = np.zeros((n, 8))
+    x[:, 2:4] = rng.uniform(-0.08, 0.08, (n, 2))
+    x[:, 4] = 0.86
+    x[:, 5:7] = rng.uniform(-40.0, 40.0, (n, 2))
+    return x
+
+
+def test_loads_by_registry_uri_and_records_the_version(store: tuple[str, Path]) -> None:
+    uri, _ = store
+    model = CapturabilityModel.load(URI, tracking_uri=uri)
+    assert model.resolved.source == "registry"
+    assert (model.resolved.name, model.resolved.version) == ("capturability-zero_step", "1")
+    assert model.resolved.location == "models:/capturability-zero_step/1"
+    assert model.resolved.run_id
+    p = model.predict_proba(_batch())
+    assert p.shape == (5,) and np.all((p >= 0.0) & (p <= 1.0))
+    assert model.predict_proba(_batch()[0]).shape == (1,)
+    same = CapturabilityModel.load("models:/capturability-zero_step/1", tracking_uri=uri)
+    assert np.array_equal(same.predict_proba(_batch()), p)
+
+
+def test_shipped_copy_loads_locally_and_as_fallback_like_plain_mlflow(
+    store: tuple[str, Path], empty_store: str, tmp_path: Path
+) -> None:
+    uri, _ = store
+    (shipped,) = register_cli.run(RegisterConfig(out=str(tmp_path / "models"), tracking_uri=uri))
+    assert shipped == tmp_path / "models" / "capturability-zero_step"
+    registry = CapturabilityModel.load(URI, tracking_uri=uri).predict_proba(_batch())
+    local = CapturabilityModel.load(shipped)
+    assert local.resolved.source == "local"
+    assert np.allclose(local.predict_proba(_batch()), registry)
+    # A registry without the model falls back to the shipped copy.
+    fallback = CapturabilityModel.load(
+        URI, tracking_uri=empty_store, shipped_dir=tmp_path / "models"
+    )
+    assert fallback.resolved.source == "shipped" and fallback.resolved.version is None
+    assert np.allclose(fallback.predict_proba(_batch()), registry)
+    # The plain MLflow client: a DataFrame of feature columns in, probabilities out.
+    pyfunc = mlflow.pyfunc.load_model(str(shipped))
+    frame = pd.DataFrame(_batch()[:4], columns=list(feature_names(CaptureMotion.ZERO_STEP)))
+    assert np.allclose(pyfunc.predict(frame), registry[:4])
+
+
+def test_no_model_anywhere_is_a_clear_error(empty_store: str, tmp_path: Path) -> None:
+    empty = empty_store
+    with pytest.raises(ModelNotFoundError, match="no shipped model at"):
+        CapturabilityModel.load(URI, tracking_uri=empty, shipped_dir=tmp_path)
+    with pytest.raises(ModelNotFoundError, match="expected models:/<name>@<alias>"):
+        CapturabilityModel.load("models:/a/b/c", tracking_uri=empty)
+
+
+def test_feature_schema_mismatch_is_a_clear_error(store: tuple[str, Path], tmp_path: Path) -> None:
+    uri, _ = store
+    good = CapturabilityModel.load(URI, tracking_uri=uri).classifier
+    old = CapturabilityClassifier(
+        replace(good.spec, feature_schema_version=FEATURE_SCHEMA_VERSION + 1)
+    )
+    save_classifier(old, tmp_path / "old")
+    with pytest.raises(FeatureSchemaError, match="feature_schema_version: feature schema mismatch"):
+        CapturabilityModel.load(tmp_path / "old")
+    names = ("com_in_foot_x_m", *good.spec.feature_names[1:])
+    renamed = CapturabilityClassifier(replace(good.spec, feature_names=names))
+    save_classifier(renamed, tmp_path / "renamed")
+    with pytest.raises(FeatureSchemaError, match="feature names: feature schema mismatch"):
+        CapturabilityModel.load(tmp_path / "renamed")

@@ -1,0 +1,322 @@
+"""Training: metrics on known answers, the data loader and split, learning a known rule,
+MLflow tracking with the champion rule, the Hydra config.
+
+Data are synthetic shards in the real capgen format (:mod:`captrain.synthetic`, validated by
+the real :func:`capgen.shards.validate_dataset`) labelled by a known linear rule, so a
+classifier that learns must reach a high test accuracy. MLflow is a real SQLite store in a
+temporary folder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import pyarrow.dataset as pads
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from mlflow import MlflowClient
+from omegaconf import OmegaConf
+from ray_fixtures import ray_session
+
+from captrain.data import load_motion, split, validation_mask
+from captrain.errors import InvalidDatasetError
+from captrain.metrics import (
+    brier_score,
+    classification_report,
+    expected_calibration_error,
+    roc_auc,
+    wilson_interval,
+)
+from captrain.registry import CHAMPION, registered_name
+from captrain.synthetic import write_synthetic_dataset
+from captrain.train import TrainSettings, train
+from workflows import train as train_cli
+from workflows.config import CONF_DIR, MlflowConfig, TrainConfig
+
+__all__ = ["ray_session"]  # fixture, re-exported for pytest
+
+FAST = TrainSettings(hidden=(32, 32), learning_rate=3e-3, batch_size=64, max_epochs=40, patience=8)
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A 600-row training dataset and a separately seeded 300-row test dataset."""
+    root = tmp_path_factory.mktemp("synthetic")
+    write_synthetic_dataset(root / "train", samples=600, seed=1, shard_size=150)
+    write_synthetic_dataset(root / "test", samples=300, seed=2, shard_size=150)
+    return root / "train", root / "test"
+
+
+# --- metrics ---------------------------------------------------------------------------------
+
+
+def test_wilson_interval_known_answers() -> None:
+    assert wilson_interval(8, 10) == pytest.approx((0.4902, 0.9433), abs=1e-4)
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    with pytest.raises(ValueError, match="successes <= trials"):
+        wilson_interval(3, 2)
+
+
+def test_roc_auc_brier_ece_known_answers() -> None:
+    assert roc_auc([0, 0, 1, 1], [0.1, 0.4, 0.35, 0.8]) == pytest.approx(0.75)
+    assert roc_auc([0, 1], [0.2, 0.9]) == 1.0
+    assert roc_auc([0, 1, 0, 1], [0.5, 0.5, 0.5, 0.5]) == 0.5  # ties count one half
+    assert np.isnan(roc_auc([1, 1], [0.2, 0.3]))
+    assert brier_score([1, 0], [0.8, 0.3]) == pytest.approx(0.065)
+    # Perfectly calibrated: 1 of 4 captured at 0.25, 3 of 4 at 0.75.
+    labels = [1, 0, 0, 0, 1, 1, 1, 0]
+    probabilities = [0.25] * 4 + [0.75] * 4
+    assert expected_calibration_error(labels, probabilities) == pytest.approx(0.0)
+    # Over-confident: 0.9 everywhere, half captured.
+    assert expected_calibration_error([1, 0, 1, 0], [0.9] * 4) == pytest.approx(0.4)
+
+
+def test_classification_report_counts_and_intervals() -> None:
+    labels = np.array([1, 1, 1, 0, 0, 1, 0, 1, 1, 1], dtype=bool)
+    p = np.array([0.9, 0.8, 0.7, 0.6, 0.2, 0.4, 0.1, 0.9, 0.8, 0.6])
+    r = classification_report(labels, p)
+    assert (r.tp, r.fp, r.tn, r.fn) == (6, 1, 2, 1)
+    assert r.accuracy == 0.8 and r.accuracy_ci == wilson_interval(8, 10)
+    assert r.precision == pytest.approx(6 / 7) and r.recall == pytest.approx(6 / 7)
+    metrics = r.as_metrics()
+    assert metrics["test_accuracy_ci95_lo"] == pytest.approx(0.4902, abs=1e-4)
+    assert {"test_roc_auc", "test_brier", "test_ece", "test_recall_ci95_hi"} <= set(metrics)
+
+
+# --- data ------------------------------------------------------------------------------------
+
+
+def test_load_drops_and_counts_null_labels(datasets: tuple[Path, Path]) -> None:
+    train_dir, _ = datasets
+    data = load_motion(train_dir, "zero_step")
+    table = pads.dataset(train_dir / "zero_step", format="parquet").to_table()
+    nulls = table.column("captured").null_count
+    assert nulls > 0
+    assert data.dropped_null == nulls and len(data) == 600 - nulls
+    assert data.features.shape == (len(data), 8)
+    assert list(data.sample_ids) == sorted(data.sample_ids)
+    assert len(data.manifest_sha256) == len(data.content_sha256) == 64
+
+
+def test_split_is_stable_disjoint_and_by_sample_id(datasets: tuple[Path, Path]) -> None:
+    data = load_motion(datasets[0], "zero_step")
+    train_split, val_split = split(data, 0.25)
+    assert not set(train_split.sample_ids) & set(val_split.sample_ids)
+    assert len(train_split) + len(val_split) == len(data)
+    assert 0.15 < len(val_split) / len(data) < 0.35
+    # A sample's side depends only on its id: the same on a subset, in any order.
+    ids = data.sample_ids[::-1][:50]
+    assert np.array_equal(
+        validation_mask(ids, 0.25), validation_mask(data.sample_ids, 0.25)[::-1][:50]
+    )
+
+
+def test_invalid_shard_is_refused_naming_the_file(tmp_path: Path) -> None:
+    folder = write_synthetic_dataset(tmp_path, samples=40, shard_size=20)
+    shard = folder / "part-00001.parquet"
+    shard.write_bytes(shard.read_bytes()[:100])  # truncated
+    with pytest.raises(InvalidDatasetError, match=r"part-00001\.parquet") as info:
+        load_motion(tmp_path, "zero_step")
+    assert "cap-validate" in str(info.value)
+
+
+# --- training --------------------------------------------------------------------------------
+
+
+def test_learns_a_known_rule_and_leaves_global_rng_alone(datasets: tuple[Path, Path]) -> None:
+    data, test = (load_motion(d, "zero_step") for d in datasets)
+    rng_before = torch.get_rng_state()
+    result = train(FAST, data, test)
+    assert torch.equal(rng_before, torch.get_rng_state())
+    assert result.test.accuracy > 0.9
+    assert result.test.roc_auc > 0.95
+    assert result.temperature > 0.0
+    assert result.history[-1].epoch >= result.best_epochs[0]
+    p = result.classifier.predict_proba(test.features)
+    assert np.all((p >= 0.0) & (p <= 1.0))
+    assert np.allclose(p, result.test_probabilities)
+
+
+def test_seeded_training_repeats_and_ensemble_averages(datasets: tuple[Path, Path]) -> None:
+    data, test = (load_motion(d, "zero_step") for d in datasets)
+    short = replace(FAST, max_epochs=2, ensemble=2, calibrate=False)
+    a, b = train(short, data, test), train(short, data, test)
+    assert np.array_equal(a.test_probabilities, b.test_probabilities)
+    x = torch.as_tensor(test.features[:5])
+    with torch.no_grad():
+        members = torch.sigmoid(a.classifier.member_logits(x)).mean(dim=0).double().numpy()
+    assert np.allclose(a.classifier.predict_proba(test.features[:5]), members, atol=1e-6)
+
+
+# --- MLflow tracking, registry, champion rule --------------------------------------------------
+
+
+def _cfg(datasets: tuple[Path, Path], uri: str, **overrides: object) -> TrainConfig:
+    cfg = TrainConfig(
+        data=str(datasets[0]),
+        test_data=str(datasets[1]),
+        hidden=[32, 32],
+        learning_rate=3e-3,
+        batch_size=64,
+        max_epochs=40,
+        patience=8,
+        num_threads=1,
+        accuracy_floor=0.8,
+        mlflow=MlflowConfig(tracking_uri=uri, experiment="captrain"),
+    )
+    return replace(cfg, **overrides)  # type: ignore[arg-type]
+
+
+def test_tracked_run_registers_champion_and_worse_model_does_not_take_it(
+    datasets: tuple[Path, Path], tmp_path: Path
+) -> None:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    threads = torch.get_num_threads()
+    (first,) = train_cli.run(_cfg(datasets, uri, num_threads=max(1, threads - 1) or 1))
+    assert mlflow.active_run() is None and torch.get_num_threads() == threads
+
+    client = MlflowClient(uri, uri)
+    run = client.get_run(first.run_id)
+    assert run.data.params["learning_rate"] == "0.003" and run.data.params["motion"] == "zero_step"
+    assert run.data.params["dropout"] == "0.1"
+    parent = client.get_run(run.data.tags["mlflow.parentRunId"])
+    assert client.get_experiment(parent.info.experiment_id).name == "captrain"
+    assert run.info.experiment_id == parent.info.experiment_id
+    epochs = client.get_metric_history(first.run_id, "val_loss")
+    assert len(epochs) == len(first.result.history) and epochs[0].step == 1
+    for name in (
+        "test_accuracy",
+        "test_accuracy_ci95_lo",
+        "test_precision_ci95_hi",
+        "test_recall",
+        "test_roc_auc",
+        "test_brier",
+        "test_ece",
+        "rows_dropped_null",
+    ):
+        assert name in run.data.metrics
+    artifacts = {a.path for a in client.list_artifacts(first.run_id, "evaluation")}
+    assert artifacts == {
+        f"evaluation/{n}"
+        for n in (
+            "confusion_matrix.png",
+            "roc_curve.png",
+            "reliability.png",
+            "normalisation.json",
+            "hashes.json",
+        )
+    }
+    name = registered_name("zero_step")
+    assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "1"
+    assert first.promotion is not None and first.promotion.promoted
+
+    # Same test set, a barely trained model: version 2 exists but champion stays on 1.
+    (second,) = train_cli.run(
+        _cfg(datasets, uri, max_epochs=1, learning_rate=1e-7, accuracy_floor=0.0)
+    )
+    assert second.model.version == "2"
+    assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "1"
+    tags = client.get_run(second.run_id).data.tags
+    assert tags["promotion.promoted"] == "false"
+    assert "below champion v1" in tags["promotion.reason"]
+    assert mlflow.active_run() is None
+
+    # Below the floor: not promoted, and the reason says so.
+    (third,) = train_cli.run(
+        _cfg(datasets, uri, max_epochs=1, learning_rate=1e-7, accuracy_floor=0.99)
+    )
+    assert third.promotion is not None and "below the floor" in third.promotion.reason
+
+
+def test_invalid_dataset_stops_before_any_run(tmp_path: Path) -> None:
+    folder = write_synthetic_dataset(tmp_path / "train", samples=40, shard_size=20)
+    (folder / "part-00000.parquet").unlink()
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    cfg = _cfg((tmp_path / "train", tmp_path / "train"), uri)
+    with pytest.raises(InvalidDatasetError, match=r"part-00000.parquet: missing"):
+        train_cli.run(cfg)
+    assert not (tmp_path / "mlflow.db").exists()
+
+
+# --- Hydra config ------------------------------------------------------------------------------
+
+
+def test_hydra_config_composes_with_paper_defaults() -> None:
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        dict_cfg = compose("train", overrides=["data=d", "test_data=t", "motion=all", "ensemble=5"])
+        cfg = OmegaConf.to_object(dict_cfg)
+        assert isinstance(cfg, TrainConfig)
+        assert (cfg.dropout, cfg.learning_rate, cfg.ensemble) == (0.1, 5e-5, 5)
+        assert cfg.mlflow.experiment == "captrain"
+        assert train_cli.motions_of(cfg.motion) == [
+            "zero_step",
+            "one_step_foot",
+            "one_step_palm_same",
+            "one_step_palm_opposite",
+        ]
+        with pytest.raises(ConfigCompositionException):
+            compose("train", overrides=["data=d", "test_data=t", "learning_rat=1"])
+
+
+def test_hydra_multirun_gives_one_clean_run_per_job(
+    datasets: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The basic launcher runs both jobs in this process: neither may leak into the other."""
+    monkeypatch.chdir(tmp_path)
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    threads = torch.get_num_threads()
+    argv = [
+        "cap-train",
+        "-m",
+        f"data={datasets[0]}",
+        f"test_data={datasets[1]}",
+        f"mlflow.tracking_uri={uri}",
+        "hidden=[8]",
+        "max_epochs=2",
+        "register=false",
+        f"num_threads={max(1, threads - 1)}",
+        "seed=0,1",
+    ]
+    monkeypatch.setattr("sys.argv", argv)
+    train_cli.main()
+    assert mlflow.active_run() is None and torch.get_num_threads() == threads
+    client = MlflowClient(uri, uri)
+    experiment = client.get_experiment_by_name("captrain")
+    assert experiment is not None
+    runs = client.search_runs([experiment.experiment_id])
+    parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
+    children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
+    assert len(parents) == 2 and len(children) == 2
+    assert {r.data.tags["mlflow.parentRunId"] for r in children} == {r.info.run_id for r in parents}
+    assert sorted(r.data.params["seed"] for r in children) == ["0", "1"]
+    assert all(r.info.status == "FINISHED" for r in runs)
+
+
+@pytest.mark.slow
+def test_end_to_end_on_really_generated_labels(
+    ray_session: str, datasets: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """Real capgen generation (sampler, Talos labeler, Ray) -> cap-train -> loaded model."""
+    from capgen.generation import GenerationSettings, generate
+    from capgen.robot import load_robot_config
+    from captrain.inference import CapturabilityModel
+
+    talos = load_robot_config("talos")
+    for name, seed, n in (("train", 0, 80), ("test", 1, 40)):
+        settings = GenerationSettings("zero_step", n, seed, talos, shard_size=20)
+        generate([settings], tmp_path / name, progress=False)
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    cfg = _cfg((tmp_path / "train", tmp_path / "test"), uri, max_epochs=5, accuracy_floor=0.0)
+    (outcome,) = train_cli.run(cfg)
+    test = load_motion(tmp_path / "test", "zero_step")
+    assert outcome.result.test.n == len(test) == 40 - test.dropped_null
+    model = CapturabilityModel.load("models:/capturability-zero_step@champion", tracking_uri=uri)
+    p = model.predict_proba(test.features)
+    assert model.resolved.version == "1" and np.all((p >= 0.0) & (p <= 1.0))

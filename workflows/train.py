@@ -1,0 +1,262 @@
+"""``cap-train``: train the capturability classifier of one motion (or all four) with MLflow.
+
+    cap-train motion=zero_step data=data/capture-v1/train test_data=data/capture-v1/test
+    cap-train motion=all data=... test_data=...          # or: python -m workflows.train ...
+    cap-train -m motion=zero_step data=... test_data=... ensemble=1,5
+
+Every dataset is validated and read before any run starts (a bad shard stops here, naming
+the file). One parent run (experiment ``captrain``) holds one child run per motion: the
+config as parameters, per-epoch losses and accuracies, the test metrics with 95 % Wilson
+intervals, ROC AUC, Brier score and ECE, the figures, the normalisation statistics and the
+dataset hashes; the model is logged as a pyfunc, registered as ``capturability-<motion>``
+and made ``champion`` by :func:`captrain.registry.promote_if_better` (the run is tagged with
+the decision and its reason). Runs end and torch's thread count is restored whatever
+happens, so Hydra multirun jobs in one process do not leak into each other.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import hydra
+import mlflow
+import pandas as pd
+import torch
+from hydra.utils import get_original_cwd
+from omegaconf import DictConfig, OmegaConf
+
+from capgen.capture.problem import MOTIONS
+from captrain.data import LabelledData, load_motion
+from captrain.plots import save_figures
+from captrain.registry import (
+    TAG_ACCURACY,
+    TAG_TEST_SHA,
+    LoggedModel,
+    PromotionDecision,
+    log_classifier,
+    promote_if_better,
+    registered_name,
+)
+from captrain.train import EpochLog, TrainResult, TrainSettings, train
+from workflows.config import CONF_DIR, TrainConfig
+from workflows.generate import default_tracking_uri, ensure_experiment
+
+
+@dataclass(frozen=True)
+class MotionOutcome:
+    """What training one motion produced."""
+
+    motion: str
+    run_id: str
+    result: TrainResult
+    model: LoggedModel
+    promotion: PromotionDecision | None
+
+
+def motions_of(motion: str) -> list[str]:
+    """The motions a ``motion`` field stands for (``all``: the four)."""
+    if motion == "all":
+        return list(MOTIONS)
+    if motion not in MOTIONS:
+        raise ValueError(f"motion: {motion!r} is not one of {[*MOTIONS, 'all']}")
+    return [motion]
+
+
+def settings_of(cfg: TrainConfig) -> TrainSettings:
+    return TrainSettings(
+        hidden=tuple(cfg.hidden),
+        dropout=cfg.dropout,
+        learning_rate=cfg.learning_rate,
+        batch_size=cfg.batch_size,
+        max_epochs=cfg.max_epochs,
+        patience=cfg.patience,
+        val_fraction=cfg.val_fraction,
+        ensemble=cfg.ensemble,
+        calibrate=cfg.calibrate,
+        threshold=cfg.threshold,
+        seed=cfg.seed,
+    )
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """``torch.set_num_threads(n)`` for the block, the previous count restored after."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def run(cfg: TrainConfig) -> list[MotionOutcome]:
+    """Train every motion of ``cfg`` (see the module doc); paths should be absolute."""
+    motions = motions_of(cfg.motion)
+    settings = settings_of(cfg)
+    data = {m: load_motion(Path(cfg.data), m) for m in motions}  # validates first
+    tests = {m: load_motion(Path(cfg.test_data), m) for m in motions}
+    uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path.cwd())
+    experiment_id = ensure_experiment(uri, cfg.mlflow.experiment)
+    mlflow.set_tracking_uri(uri)
+    if mlflow.active_run() is not None:  # a run leaked by a caller would become our parent
+        mlflow.end_run("KILLED")
+    outcomes = []
+    with (
+        torch_threads(cfg.num_threads),
+        mlflow.start_run(
+            experiment_id=experiment_id, run_name=cfg.mlflow.run_name or f"train-{cfg.motion}"
+        ),
+    ):
+        mlflow.log_params(_params(cfg))
+        for motion in motions:
+            with mlflow.start_run(
+                experiment_id=experiment_id, run_name=f"train-{motion}", nested=True
+            ) as child:
+                outcome = _train_motion(cfg, settings, data[motion], tests[motion])
+                outcomes.append(replace(outcome, run_id=child.info.run_id))
+    return outcomes
+
+
+def _train_motion(
+    cfg: TrainConfig, settings: TrainSettings, data: LabelledData, test: LabelledData
+) -> MotionOutcome:
+    """Inside the active child run: train, log everything, register, promote."""
+    mlflow.log_params(_params(cfg) | {"motion": data.motion})
+    mlflow.log_metrics(
+        {
+            "rows": len(data),
+            "rows_dropped_null": data.dropped_null,
+            "test_rows": len(test),
+            "test_rows_dropped_null": test.dropped_null,
+        }
+    )
+    result = train(settings, data, test, on_epoch=_epoch_logger(settings.ensemble))
+    mlflow.log_metrics(
+        result.test.as_metrics()
+        | {
+            "rows_train": result.n_train,
+            "rows_val": result.n_val,
+            "temperature": result.temperature,
+        }
+        | {f"best_epoch.m{k}": e for k, e in enumerate(result.best_epochs)}
+    )
+    hashes = {
+        "dataset_manifest_sha256": data.manifest_sha256,
+        "dataset_content_sha256": data.content_sha256,
+        "test_manifest_sha256": test.manifest_sha256,
+        TAG_TEST_SHA: test.content_sha256,
+    }
+    mlflow.set_tags(hashes)
+    _log_artifacts(result, hashes, data.motion)
+    name = registered_name(data.motion) if cfg.register else None
+    tags = {
+        TAG_ACCURACY: repr(result.test.accuracy),
+        TAG_TEST_SHA: test.content_sha256,
+        "motion": data.motion,
+        "feature_schema_version": str(result.classifier.spec.feature_schema_version),
+    }
+    example = pd.DataFrame(test.features[:2], columns=list(test.feature_names))
+    model = log_classifier(result.classifier, example, name, tags)
+    promotion = None
+    if name is not None and model.version is not None:
+        promotion = promote_if_better(
+            mlflow.MlflowClient(),
+            name,
+            model.version,
+            result.test.accuracy,
+            test.content_sha256,
+            cfg.accuracy_floor,
+        )
+        mlflow.set_tags(
+            {
+                "registered_version": model.version,
+                "promotion.promoted": str(promotion.promoted).lower(),
+                "promotion.reason": promotion.reason,
+            }
+        )
+    return MotionOutcome(data.motion, "", result, model, promotion)
+
+
+def _epoch_logger(ensemble: int) -> Any:
+    def log(e: EpochLog) -> None:
+        suffix = f".m{e.member}" if ensemble > 1 else ""
+        mlflow.log_metrics(
+            {
+                f"train_loss{suffix}": e.train_loss,
+                f"train_accuracy{suffix}": e.train_accuracy,
+                f"val_loss{suffix}": e.val_loss,
+                f"val_accuracy{suffix}": e.val_accuracy,
+            },
+            step=e.epoch,
+        )
+
+    return log
+
+
+def _log_artifacts(result: TrainResult, hashes: Mapping[str, str], motion: str) -> None:
+    spec = result.classifier.spec
+    normalisation = {
+        "feature_names": list(spec.feature_names),
+        "mean": result.classifier.mean.tolist(),
+        "std": result.classifier.std.tolist(),
+        "temperature": result.temperature,
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        save_figures(result.test, result.test_labels, result.test_probabilities, folder, motion)
+        (folder / "normalisation.json").write_text(json.dumps(normalisation, indent=1))
+        (folder / "hashes.json").write_text(json.dumps(dict(hashes), indent=1))
+        mlflow.log_artifacts(str(folder), artifact_path="evaluation")
+
+
+def _params(cfg: TrainConfig) -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in asdict(cfg).items():
+        if isinstance(value, Mapping):
+            flat.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            flat[key] = value
+    return {k: "null" if v is None else v for k, v in flat.items()}
+
+
+def absolute(cfg: TrainConfig, cwd: Path) -> TrainConfig:
+    """Relative paths of the config made absolute against ``cwd`` (the caller's folder)."""
+    uri = cfg.mlflow.tracking_uri or default_tracking_uri(cwd)
+    if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
+        uri = f"sqlite:///{(cwd / uri.removeprefix('sqlite:///')).resolve()}"
+    return replace(
+        cfg,
+        data=str((cwd / cfg.data).resolve()),
+        test_data=str((cwd / cfg.test_data).resolve()),
+        mlflow=replace(cfg.mlflow, tracking_uri=uri),
+    )
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
+def main(dict_cfg: DictConfig) -> None:
+    """Hydra entry point: config -> :class:`TrainConfig` -> :func:`run`."""
+    cfg = OmegaConf.to_object(dict_cfg)
+    assert isinstance(cfg, TrainConfig)
+    for o in run(absolute(cfg, Path(get_original_cwd()))):
+        t = o.result.test
+        lo, hi = t.accuracy_ci
+        print(
+            f"{o.motion}: test accuracy {t.accuracy:.4f} [{lo:.4f}, {hi:.4f}], AUC "
+            f"{t.roc_auc:.4f}, ECE {t.ece:.4f}; run {o.run_id}, version {o.model.version}"
+        )
+        if o.promotion is not None:
+            verdict = "champion" if o.promotion.promoted else "not promoted"
+            print(f"  {verdict}: {o.promotion.reason}")
+
+
+if __name__ == "__main__":
+    main()
+
+
+__all__ = ["MotionOutcome", "absolute", "main", "motions_of", "run", "settings_of", "torch_threads"]
