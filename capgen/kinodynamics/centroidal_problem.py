@@ -112,12 +112,14 @@ class CentroidalReference:
 class TorqueRows:
     """Linearised joint-torque limits of one knot (the paper's torque constraints).
 
-    ``|bias - G f| <= tau_max`` for the selected joints, ``f`` the knot's corner forces [N] of
-    its active contacts in schedule order, from the whole-body motion of the last iteration.
+    ``|bias - G f| <= tau_max`` for the selected joints, ``f`` the corner forces [N] of the
+    ``(knot, contact)`` blocks in ``blocks`` stacked in that order, from the whole-body motion of
+    the last iteration.
     """
 
     knot: int
-    G: FloatArray  # (n_joints, 12 * n_active) [m]
+    blocks: tuple[tuple[int, int], ...]
+    G: FloatArray  # (n_joints, 12 * len(blocks)) [m]
     bias: FloatArray  # (n_joints,) [N m]
     tau_max: FloatArray  # (n_joints,) [N m]
 
@@ -266,6 +268,7 @@ class CentroidalQPBuilder:
         K, N, n = lay.n_knots, lay.n_knots - 1, lay.n
         dt = schedule.dt
         self.blk_knot = np.array([i for i, _ in lay.blocks], dtype=int)
+        self._block_index = {block: b for b, block in enumerate(lay.blocks)}
         self.blk_contact = np.array([j for _, j in lay.blocks], dtype=int)
         B = len(lay.blocks)
         # force variable index [block, corner, axis]
@@ -521,7 +524,7 @@ class CentroidalQPBuilder:
             lows.append(r_bar - s.trust_region)
             ups.append(r_bar + s.trust_region)
         for rows in torque_rows:
-            fcols = self.fidx[self.blk_knot == rows.knot].ravel()
+            fcols = np.concatenate([self.fidx[self._block_index[b]].ravel() for b in rows.blocks])
             scale = (mass / rows.tau_max)[:, None]
             k = len(rows.bias)
             rr = count + np.arange(k)

@@ -16,47 +16,65 @@ from capgen.robot.robot_model import RobotModel
 
 @dataclass(frozen=True)
 class TorqueMap:
-    """Joint torques of one knot as an affine map of its corner forces.
+    """Joint torques at one knot as an affine map of the corner forces around it.
 
-    ``tau = bias - G @ f`` with ``f`` the knot's corner forces of its active contacts
-    stacked in schedule order (12 a contact: 4 corners x 3) [N], ``tau`` (nv - 6) [N m];
-    the floating-base rows come with it (``base_bias``, ``base_gain``).
+    ``tau = bias - G @ f`` with ``f`` the corner forces [N] of the ``(knot, contact)`` blocks in
+    ``blocks`` stacked in that order (12 a block: 4 corners x 3), ``tau`` (nv - 6) [N m]; the
+    floating-base rows come with it (``base_bias``, ``base_gain``).
     """
 
     knot: int
-    contacts: tuple[int, ...]
+    blocks: tuple[tuple[int, int], ...]
     bias: FloatArray
     G: FloatArray
     base_bias: FloatArray
     base_gain: FloatArray
 
+    def forces(self, centroidal: CentroidalTrajectory) -> FloatArray:
+        """The stacked corner forces of ``blocks`` in a centroidal trajectory [N]."""
+        return np.concatenate([centroidal.forces[i, j].reshape(-1) for i, j in self.blocks])
+
 
 def torque_maps(
     robot: RobotModel, schedule: ContactSchedule, whole_body: WholeBodyTrajectory
 ) -> list[TorqueMap]:
-    """Torque maps of knots ``0..N-1``: ``RNEA(q_i, v_{i+1}, a_i)`` with ``a_i`` the finite
-    difference of the knot velocities, minus the Jacobian transpose of every corner point."""
+    """Torque maps of knots ``0..N-1``, timed as the dynamics is.
+
+    The knot velocities ``v_{i+1}`` are the means over interval ``i`` and the forces are held
+    over each interval, so at knot ``i >= 1`` the motion's acceleration is
+    ``(v_{i+1} - v_i) / dt`` with the velocity ``(v_i + v_{i+1}) / 2`` and the mean force
+    ``(F_{i-1} + F_i) / 2``; at knot 0 the initial velocity ``v_0`` reaches the mean ``v_1``
+    in half an interval under ``F_0``. The map is RNEA at ``q_i`` minus the Jacobian transpose
+    of every corner point.
+    """
     model, data = robot.model, robot.data
     dt = schedule.dt
     maps = []
     corners = [c.corners_in_world() for c in schedule.contacts]
+    vs = whole_body.v
     for i in range(schedule.n_intervals):
-        q, v = whole_body.q[i], whole_body.v[i + 1]
-        a = (whole_body.v[i + 1] - whole_body.v[i]) / dt
+        q = whole_body.q[i]
+        if i == 0:
+            v, a = 0.5 * (vs[0] + vs[1]), (vs[1] - vs[0]) / (0.5 * dt)
+            weighted = [(0, j, 1.0) for j in schedule.active_contacts(0)]
+        else:
+            v, a = 0.5 * (vs[i] + vs[i + 1]), (vs[i + 1] - vs[i]) / dt
+            weighted = [(i - 1, j, 0.5) for j in schedule.active_contacts(i - 1)]
+            weighted += [(i, j, 0.5) for j in schedule.active_contacts(i)]
         bias = np.array(pin.rnea(model, data, q, v, a))
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
-        active = tuple(schedule.active_contacts(i))
         columns = []
-        for j in active:
+        for _, j, weight in weighted:
             fid = robot.end_effectors[schedule.contacts[j].end_effector].frame_id
             J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
             origin = data.oMf[fid].translation
             for corner in corners[j]:
                 # the wrench of a force f at the corner, about the frame origin: [f; d x f]
-                columns.append(J[:3].T + J[3:].T @ skew(corner - origin))
+                columns.append(weight * (J[:3].T + J[3:].T @ skew(corner - origin)))
         G = np.hstack(columns) if columns else np.zeros((robot.nv, 0))
-        maps.append(TorqueMap(i, active, bias[6:], G[6:], bias[:6], G[:6]))
+        blocks = tuple((k, j) for k, j, _ in weighted)
+        maps.append(TorqueMap(i, blocks, bias[6:], G[6:], bias[:6], G[:6]))
     return maps
 
 
@@ -75,7 +93,7 @@ def joint_torques(
     torques = np.empty((len(maps), robot.nv - 6))
     base = np.empty((len(maps), 6))
     for m in maps:
-        f = centroidal.forces[m.knot, list(m.contacts)].reshape(-1)
+        f = m.forces(centroidal)
         torques[m.knot] = m.bias - m.G @ f
         base[m.knot] = m.base_bias - m.base_gain @ f
     return torques, base

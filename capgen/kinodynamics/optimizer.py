@@ -78,7 +78,10 @@ class KinoDynamicSettings:
         tol_consensus_com: Largest CoM mismatch dynamics vs kinematics [m].
         tol_consensus_linear: Largest linear momentum mismatch / m [m/s].
         tol_consensus_angular: Largest angular momentum mismatch / m [m^2/s].
-        check_torques: Whether the inverse-dynamics torque check runs.
+        check_torques: Whether the inverse-dynamics check runs (joint torques, and the
+            floating-base wrench the forces leave unexplained).
+        tol_base_wrench: Largest unexplained floating-base force or moment, as a fraction of
+            the weight (N, and N m about the base) [-].
         torque_constraints: Whether, after the first pass, the dynamics carries the paper's
             torque limits linearised about the last whole-body motion.
         torque_row_threshold: Joints whose torque exceeds this fraction of the limit get a
@@ -103,6 +106,7 @@ class KinoDynamicSettings:
     tol_consensus_linear: float = 5e-2
     tol_consensus_angular: float = 2e-2
     check_torques: bool = True
+    tol_base_wrench: float = 0.1
     torque_constraints: bool = True
     torque_row_threshold: float = 0.8
     early_exit: bool = True
@@ -335,8 +339,12 @@ class KinoDynamicOptimizer:
             run.timings["torques"] = time.perf_counter() - t3
             ratio = float(np.max(np.abs(torques) / robot.tau_max[None, :]))
             run.residuals["torque_ratio"] = ratio
-            run.residuals["base_wrench_residual"] = float(np.max(np.abs(base)))
+            base_residual = float(np.max(np.abs(base)))
+            run.residuals["base_wrench_residual"] = base_residual
             run.torques = torques
+            # the contact forces must move the floating base as the kinematics does
+            if not base_residual <= s.tol_base_wrench * robot.mass * 9.81:
+                return run.reject("no_consensus")
             if not ratio <= 1.0:
                 return run.reject("torque_limit")
         return run.result(True, "feasible")
@@ -398,12 +406,13 @@ def _torque_rows(
     motion exceeds ``threshold`` of its limit, knot by knot."""
     rows = []
     for m in torque_maps(robot, schedule, kin):
-        f = dyn.forces[m.knot, list(m.contacts)].reshape(-1)
-        ratio = np.abs(m.bias - m.G @ f) / robot.tau_max
+        ratio = np.abs(m.bias - m.G @ m.forces(dyn)) / robot.tau_max
         selected = np.nonzero(ratio > threshold)[0]
         if selected.size:
             rows.append(
-                TorqueRows(m.knot, m.G[selected], m.bias[selected], robot.tau_max[selected])
+                TorqueRows(
+                    m.knot, m.blocks, m.G[selected], m.bias[selected], robot.tau_max[selected]
+                )
             )
     return rows
 
