@@ -62,9 +62,9 @@ CAPTURE_FEATURE_NAMES: tuple[str, ...] = (
 )
 
 
-def feature_names(motion: CaptureMotion) -> tuple[str, ...]:
+def feature_names(motion: CaptureMotion | str) -> tuple[str, ...]:
     """Column names of :func:`features` for a motion (8 zero-step, 17 one-step)."""
-    if motion.is_one_step:
+    if CaptureMotion(motion).is_one_step:
         return ZERO_STEP_FEATURE_NAMES + CAPTURE_FEATURE_NAMES
     return ZERO_STEP_FEATURE_NAMES
 

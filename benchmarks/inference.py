@@ -1,0 +1,85 @@
+"""Speed of the capturability classifier for the planner, on one core.
+
+    .venv/bin/python benchmarks/inference.py --json [--model models:/capturability-one_step_foot@champion]
+
+Without ``--model`` a classifier of the shipped architecture (``--hidden``, default 3 x 256,
+one-step inputs) is built with random weights: speed does not depend on the weights. Prints, as
+its last line, a JSON object with ``queries_per_s`` (batches of 1024 one-step inputs) and
+``batch_300_ms`` (300 queries, one Worst-case CoM expansion of the planner), both medians over
+repeats, with ``torch.set_num_threads(1)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from datetime import datetime, timezone
+
+import numpy as np
+import torch
+
+from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
+from captrain.inference import CapturabilityModel
+from captrain.model import CapturabilityClassifier, ClassifierSpec
+
+
+def _timed(fn: object, repeats: int) -> float:
+    """Median wall time of ``fn()`` [s]."""
+    assert callable(fn)
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main() -> None:
+    """Parse arguments, time the two batch sizes, print the JSON line."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--model", default=None, help="registry URI or model folder")
+    parser.add_argument("--hidden", default="256,256,256", help="widths without --model")
+    parser.add_argument("--repeats", type=int, default=50)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    if args.model:
+        model = CapturabilityModel.load(args.model)
+        predict, names = model.predict_proba, model.feature_names
+        hidden = "from model"
+    else:
+        motion = "one_step_foot"
+        names = feature_names(motion)
+        widths = tuple(int(w) for w in args.hidden.split(","))
+        spec = ClassifierSpec(motion, tuple(names), FEATURE_SCHEMA_VERSION, widths)
+        classifier = CapturabilityClassifier(spec).eval()
+        predict, hidden = classifier.predict_proba, args.hidden
+    rng = np.random.default_rng(0)
+    big = rng.normal(size=(1024, len(names)))
+    small = rng.normal(size=(300, len(names)))
+    t_big = _timed(lambda: predict(big), args.repeats)
+    t_small = _timed(lambda: predict(small), args.repeats)
+    result = {
+        "hidden": hidden,
+        "queries_per_s": round(1024 / t_big, 1),
+        "batch_300_ms": round(t_small * 1e3, 4),
+        "threads": 1,
+        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count()},
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key:>14}: {value}")
+
+
+if __name__ == "__main__":
+    main()
