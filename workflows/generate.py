@@ -66,6 +66,15 @@ def generation_settings(cfg: GenerateConfig) -> list[GenerationSettings]:
     ]
 
 
+def absolute_tracking_uri(uri: str | None, cwd: Path) -> str:
+    """The MLflow tracking URI with a relative SQLite path made absolute against ``cwd``
+    (``None``: the default store under ``cwd``); server URIs pass unchanged."""
+    uri = uri or default_tracking_uri(cwd)
+    if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
+        uri = f"sqlite:///{(cwd / uri.removeprefix('sqlite:///')).resolve()}"
+    return uri
+
+
 def default_tracking_uri(cwd: Path) -> str:
     """``sqlite:///<cwd>/mlruns/mlflow.db``, absolute (a relative SQLite URI means another
     store in every folder the command is started from)."""
@@ -226,9 +235,7 @@ def _dataset(motion: MotionSummary, manifest_sha: str) -> MetaDataset:
 
 def _absolute(cfg: GenerateConfig, cwd: Path) -> GenerateConfig:
     """Relative paths of the config made absolute against ``cwd`` (the caller's folder)."""
-    uri = cfg.mlflow.tracking_uri or default_tracking_uri(cwd)
-    if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
-        uri = f"sqlite:///{(cwd / uri.removeprefix('sqlite:///')).resolve()}"
+    uri = absolute_tracking_uri(cfg.mlflow.tracking_uri, cwd)
     return replace(
         cfg,
         out=str((cwd / cfg.out).resolve()),

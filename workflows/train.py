@@ -45,7 +45,7 @@ from captrain.registry import (
 )
 from captrain.train import EpochLog, TrainResult, TrainSettings, train
 from workflows.config import CONF_DIR, TrainConfig
-from workflows.generate import default_tracking_uri, ensure_experiment
+from workflows.generate import absolute_tracking_uri, default_tracking_uri, ensure_experiment
 
 
 @dataclass(frozen=True)
@@ -227,9 +227,7 @@ def _params(cfg: TrainConfig) -> dict[str, Any]:
 
 def absolute(cfg: TrainConfig, cwd: Path) -> TrainConfig:
     """Relative paths of the config made absolute against ``cwd`` (the caller's folder)."""
-    uri = cfg.mlflow.tracking_uri or default_tracking_uri(cwd)
-    if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
-        uri = f"sqlite:///{(cwd / uri.removeprefix('sqlite:///')).resolve()}"
+    uri = absolute_tracking_uri(cfg.mlflow.tracking_uri, cwd)
     return replace(
         cfg,
         data=str((cwd / cfg.data).resolve()),
