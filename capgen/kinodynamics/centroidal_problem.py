@@ -48,8 +48,8 @@ class CentroidalSettings:
         mu: Friction coefficient [-].
         n_faces: Faces of each inscribed friction pyramid (>= 8 keeps 0.92 mu).
         trust_region: Half width of the CoM trust region [m].
-        max_iterations: SQP iterations at most. In 140 benchmark problems every first pass that
-            led to a capture converged within 4; only rejections ran on to 10.
+        max_iterations: SQP iterations at most (6 left some near-rest consensus passes
+            unconverged, i.e. undecided labels; 10 did not, at the same cost).
         step_tolerance: SQP stops when the CoM moves less than this [m] ...
         torque_residual_tolerance: ... and the exact bilinear torque residual is below this
             [m^2/s^2] (angular momentum rate per unit mass).
@@ -69,7 +69,7 @@ class CentroidalSettings:
     mu: float = 0.5
     n_faces: int = 8
     trust_region: float = 0.05
-    max_iterations: int = 6
+    max_iterations: int = 10
     step_tolerance: float = 1e-3
     torque_residual_tolerance: float = 1e-3
     w_linear_momentum: float = 1.0

@@ -87,10 +87,23 @@ class QPWorkspace:
 
     def solve(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
         """Solve ``qp``; returns ``(z, status)`` with status ``solved`` or the solver's name
-        (``non_finite`` when a solver called a solution with NaN or inf entries solved)."""
-        z, status = self._solve_piqp(qp) if self.backend == "piqp" else self._solve_proxsuite(qp)
-        if status == "solved" and not np.all(np.isfinite(z)):
-            return z, "non_finite"
+        (``non_finite`` when a solver called a solution with NaN or inf entries solved).
+
+        With PIQP, a QP it cannot finish (about 1 in 100 on one-step problems) is handed to
+        ProxSuite before it counts as a failure: a failure labels nothing.
+        """
+        attempts = (
+            (self._solve_piqp, self._solve_proxsuite)
+            if self.backend == "piqp"
+            else (self._solve_proxsuite,)
+        )
+        z, status = np.zeros(qp.H.shape[0]), "not_run"
+        for attempt in attempts:
+            z, status = attempt(qp)
+            if status == "solved" and not np.all(np.isfinite(z)):
+                status = "non_finite"
+            if status == "solved":
+                return z, status
         return z, status
 
     def _solve_piqp(self, qp: CentroidalQP) -> tuple[FloatArray, str]:

@@ -201,10 +201,16 @@ def test_a_nan_problem_does_not_change_later_labels(talos: RobotModel) -> None:
 
 
 class _NaNWorkspace(QPWorkspace):
-    """A real workspace whose solutions come back with a NaN, as a broken solver's would."""
+    """A real workspace whose solutions come back with a NaN from both solvers, as broken
+    solvers' would."""
 
     def _solve_piqp(self, qp):  # type: ignore[no-untyped-def]
         z, status = super()._solve_piqp(qp)
+        z[0] = math.nan
+        return z, status
+
+    def _solve_proxsuite(self, qp):  # type: ignore[no-untyped-def]
+        z, status = super()._solve_proxsuite(qp)
         z[0] = math.nan
         return z, status
 
