@@ -1,6 +1,7 @@
 """Speed of the capturability classifier for the planner, on one core.
 
-    .venv/bin/python benchmarks/inference.py --json [--model models:/capturability-one_step_foot@champion]
+    .venv/bin/python benchmarks/inference.py --json [--hidden 128,128,128]
+    .venv/bin/python benchmarks/inference.py --json --model models:/capturability-zero_step@champion
 
 Without ``--model`` a classifier of the shipped architecture (``--hidden``, default 3 x 256,
 one-step inputs) is built with random weights: speed does not depend on the weights. Prints, as
