@@ -112,11 +112,16 @@ class QPWorkspace:
         # The plain sparse LDLT is the faster KKT solver here; on some palm-contact problems it
         # stalled at the iteration limit, where the condensed variant converged in ~25.
         x, status = np.zeros(qp.H.shape[0]), "not_run"
-        for kkt in (piqp.KKTSolver.sparse_ldlt, piqp.KKTSolver.sparse_ldlt_cond):
+        # (most converge in ~25 iterations; the stalled ones need the condensed KKT and
+        # hundreds more, still ~100 ms, against ~1 s in ProxSuite, the last resort)
+        for kkt, max_iter in (
+            (piqp.KKTSolver.sparse_ldlt, 200),
+            (piqp.KKTSolver.sparse_ldlt_cond, 1000),
+        ):
             solver = piqp.SparseSolver()
             solver.settings.eps_abs = self.eps_abs
             solver.settings.eps_rel = 1e-9
-            solver.settings.max_iter = 200
+            solver.settings.max_iter = max_iter
             solver.settings.verbose = False
             solver.settings.kkt_solver = kkt
             solver.setup(qp.H, qp.g, qp.A, qp.b, qp.C, lower, upper)
