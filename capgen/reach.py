@@ -16,6 +16,7 @@ Each quantity here is a static whole-body IK question answered by
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,10 +24,12 @@ import pinocchio as pin
 
 from capgen.geometry import FloatArray, rotation_from_rpy
 from capgen.kinodynamics.centroidal_state import CentroidalState
+from capgen.kinodynamics.contacts import ContactPhase
 from capgen.kinodynamics.whole_body import (
     KinematicsSettings,
     fit_initial_state,
     free_end_effector_targets,
+    kinematic_chain,
     reference_configuration_on,
 )
 from capgen.robot.robot_config import RobotReach
@@ -53,18 +56,21 @@ class ReachEstimate:
     nominal_com_height: float
 
 
-def _stance(robot: RobotModel) -> pin.SE3:
-    """The left sole at the world origin, level."""
-    del robot
-    return pin.SE3.Identity()
+def _left_stance(robot: RobotModel) -> ContactPhase:
+    """The left sole held level at the world origin."""
+    ee = robot.config.end_effectors["left_foot"]
+    return ContactPhase("left_foot", (0.0,) * 6, 0.0, math.inf, ee.half_length, ee.half_width)
+
+
+def _nominal_com_height(robot: RobotModel) -> float:
+    """Reference-posture CoM height above the left sole [m]."""
+    q_ref = robot.q_reference
+    return float(robot.com(q_ref)[2] - robot.frame_placement(q_ref, "left_foot").translation[2])
 
 
 def com_reachable(robot: RobotModel, com_in_foot: FloatArray, settings: KinematicsSettings) -> bool:
     """Whether the left foot alone holds the robot with its CoM at ``com_in_foot`` [m]."""
-    from capgen.kinodynamics.contacts import ContactPhase
-
-    ee = robot.config.end_effectors["left_foot"]
-    stance = ContactPhase("left_foot", (0.0,) * 6, 0.0, math.inf, ee.half_length, ee.half_width)
+    stance = _left_stance(robot)
     free = [n for n in robot.end_effectors if n != "left_foot"]
     state = CentroidalState(np.asarray(com_in_foot, float), np.zeros(3), np.zeros(3))
     fit = fit_initial_state(
@@ -78,9 +84,8 @@ def com_reachable(robot: RobotModel, com_in_foot: FloatArray, settings: Kinemati
     return fit.com_error <= COM_TOLERANCE and fit.contact_error <= CONTACT_TOLERANCE
 
 
-def _bisect(reachable: object, lo: float, hi: float, iterations: int) -> float:
+def _bisect(reachable: Callable[[float], bool], lo: float, hi: float, iterations: int) -> float:
     """Largest ``t`` in ``[lo, hi]`` with ``reachable(t)``, assuming ``reachable(lo)``."""
-    assert callable(reachable)
     if reachable(hi):
         return hi
     for _ in range(iterations):
@@ -97,8 +102,7 @@ def estimate_com_box(
 ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
     """CoM box above a level left sole: the farthest reachable CoM along each axis of the
     sole frame from the nominal CoM (above the sole centre at the reference height)."""
-    q_ref = robot.q_reference
-    height = float(robot.com(q_ref)[2] - robot.frame_placement(q_ref, "left_foot").translation[2])
+    height = _nominal_com_height(robot)
     nominal = np.array([0.0, 0.0, height])
     lower, upper = nominal.copy(), nominal.copy()
     for axis in range(3):
@@ -126,15 +130,9 @@ def foot_reachable(
     left = pin.SE3.Identity()
     right = pin.SE3(rotation_from_rpy(0, 0, 0), np.array([offset_forward, -offset_lateral, 0.0]))
     mid = 0.5 * (left.translation + right.translation)
-    height = float(
-        robot.com(robot.q_reference)[2]
-        - robot.frame_placement(robot.q_reference, "left_foot").translation[2]
-    )
+    height = _nominal_com_height(robot)
     state = CentroidalState(mid + np.array([0.0, 0.0, height]), np.zeros(3), np.zeros(3))
-    from capgen.kinodynamics.contacts import ContactPhase
-
-    ee = robot.config.end_effectors["left_foot"]
-    stance = ContactPhase("left_foot", (0.0,) * 6, 0.0, math.inf, ee.half_length, ee.half_width)
+    stance = _left_stance(robot)
     fit = fit_initial_state(
         robot,
         {"left_foot": left, "right_foot": right},
@@ -183,10 +181,7 @@ def palm_reachable(
     x_axis /= np.linalg.norm(x_axis)
     rotation = np.column_stack([x_axis, np.cross(normal, x_axis), normal])
     palm = pin.SE3(rotation, point)
-    from capgen.kinodynamics.contacts import ContactPhase
-
-    ee = robot.config.end_effectors["left_foot"]
-    stance = ContactPhase("left_foot", (0.0,) * 6, 0.0, math.inf, ee.half_length, ee.half_width)
+    stance = _left_stance(robot)
     q_guess = reference_configuration_on(robot, stance)
     state = CentroidalState(robot.com(q_guess), np.zeros(3), np.zeros(3))
     fit = fit_initial_state(
@@ -199,11 +194,7 @@ def palm_reachable(
 def _shoulder(robot: RobotModel) -> FloatArray:
     """Shoulder of the left arm (its chain's first joint) in the reference posture with the
     left sole at the world origin [m]."""
-    from capgen.kinodynamics.contacts import ContactPhase
-    from capgen.kinodynamics.whole_body import kinematic_chain
-
-    ee = robot.config.end_effectors["left_foot"]
-    stance = ContactPhase("left_foot", (0.0,) * 6, 0.0, math.inf, ee.half_length, ee.half_width)
+    stance = _left_stance(robot)
     q = reference_configuration_on(robot, stance)
     chain_v, _ = kinematic_chain(robot, "left_palm")
     first = min(chain_v)
@@ -212,9 +203,7 @@ def _shoulder(robot: RobotModel) -> FloatArray:
     return np.array(robot.data.oMi[joint].translation)
 
 
-def estimate_palm_interval(
-    robot: RobotModel, settings: KinematicsSettings, iterations: int = 6
-) -> tuple[float, float]:
+def estimate_palm_interval(robot: RobotModel, settings: KinematicsSettings) -> tuple[float, float]:
     """Nearest and farthest palm contact reached along a fan of rays (pitch 0..60 deg down,
     yaw -30..60 deg outward) from the shoulder [m]."""
     near, far = math.inf, 0.0
@@ -230,7 +219,6 @@ def estimate_palm_interval(
                 far = max(far, float(max(distances)))
     if far == 0.0:
         raise RuntimeError("no palm contact is reachable: check the robot config")
-    del iterations
     return near, far
 
 
