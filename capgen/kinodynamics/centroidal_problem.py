@@ -20,6 +20,7 @@ two knots, so the KKT system is banded and sparse solvers take time linear in th
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -170,6 +171,29 @@ class VariableLayout:
     def slack_torque(self, i: int) -> int:
         """Index of the joint-torque slack of knot ``i < N``."""
         return self.slack_offset + N_TERMINAL + 2 * (self.n_knots - 1) + i
+
+    @functools.cached_property
+    def stage_order(self) -> npt.NDArray[np.int_]:
+        """Permutation that groups the variables by knot, for a multistage KKT solver.
+
+        ``z[stage_order]`` lists, knot after knot, the state (9), the force blocks and the
+        per-knot slacks of that knot, then the terminal slacks. PIQP's multistage backend
+        finds the block-banded structure of this ordering; in the natural ordering (states,
+        then forces, then slacks) the same QPs took 20x longer with it.
+        """
+        order: list[int] = []
+        per_knot: list[list[int]] = [[] for _ in range(self.n_knots)]
+        for b, (i, _) in enumerate(self.blocks):
+            per_knot[i].extend(range(self.force(b), self.force(b) + 12))
+        for i in range(self.n_knots):
+            order.extend(range(self.com(i), self.com(i) + 9))
+            order.extend(per_knot[i])
+            if i >= 1:
+                order.extend((self.slack_angular_momentum(i), self.slack_com_box(i)))
+            if i < self.n_knots - 1:
+                order.append(self.slack_torque(i))
+        order.extend(range(self.slack_offset, self.slack_offset + N_TERMINAL))
+        return np.asarray(order, dtype=np.int_)
 
     def com(self, i: int) -> int:
         """Index of ``r_i``."""
@@ -337,6 +361,14 @@ class CentroidalQPBuilder:
         mean.add(rows_k, ang_vars[1:], 0.5)
         self._ang_mean = mean.csc((3 * N, n))
         self._S_last = S[3 * N : 3 * N + 3]
+        # angular momentum rate of knots < N as the k difference (k_{i+1} - k_i) / dt, equal to
+        # the linearised torque on the dynamics rows but sparse: the torque form couples every
+        # force and CoM variable of a knot and made the KKT system five times denser
+        diff = _Triplets()
+        diff.add(rows_k, ang_vars[1:], 1.0 / dt)
+        diff.add(rows_k, ang_vars[:-1], -1.0 / dt)
+        D = diff.csc((3 * N, n))
+        self._H_const = self._H_const + 2 * w.w_angular_momentum_rate * (D.T @ D)
         # --- inequality rows, constant part (friction, bounds) and terminal pattern
         self._ineq_const, self._lo_const, self._up_const = self._constant_inequalities(
             np.asarray(angular_momentum_max, float) / mass,
@@ -489,8 +521,11 @@ class CentroidalQPBuilder:
         )
         b[9:].reshape(N, 9)[:, 6:9] = dt * c_tau.reshape(K, 3)[:N]
         # cost
-        H = self._H_const + 2 * s.w_angular_momentum_rate * (J_tau.T @ J_tau)
-        g = self._g_const + 2 * s.w_angular_momentum_rate * (J_tau.T @ c_tau)
+        # the rate cost of knots < N sits in the constant part as k differences; the last
+        # knot's torque is not tied to a k difference, so it is priced here
+        J_last, c_last_tau = J_tau[3 * N :], c_tau[3 * N :]
+        H = self._H_const + 2 * s.w_angular_momentum_rate * (J_last.T @ J_last)
+        g = self._g_const + 2 * s.w_angular_momentum_rate * (J_last.T @ c_last_tau)
         if reference is not None:
             diag = np.zeros(n)
             diag[self._com_vars.ravel()] = 2 * s.w_track_com

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import piqp
 import proxsuite
+import scipy.sparse as sp
 
 from capgen.geometry import FloatArray
 from capgen.kinodynamics.centroidal_problem import (
@@ -109,28 +110,48 @@ class QPWorkspace:
     def _solve_piqp(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
         lower = np.where(qp.lower <= -1e19, -np.inf, qp.lower)
         upper = np.where(qp.upper >= 1e19, np.inf, qp.upper)
-        # The plain sparse LDLT is the faster KKT solver here; on some palm-contact problems it
-        # stalled at the iteration limit, where the condensed variant converged in ~25.
-        x, status = np.zeros(qp.H.shape[0]), "not_run"
-        # (most converge in ~25 iterations; the stalled ones need the condensed KKT and
-        # hundreds more, still ~100 ms, against ~1 s in ProxSuite, the last resort)
+        # On the knot-ordered variables: first the plain sparse LDLT, the fastest when it
+        # converges (~23 iterations; it stalls on about 1 QP in 25), then PIQP's multistage
+        # KKT solver, which solved all 212 QPs of two samples of one-step problems in <= 37
+        # iterations; the condensed KKT in the natural order and ProxSuite (~1 s) come after.
+        order = qp.layout.stage_order
+        H, g, A, C = qp.H[order][:, order], qp.g[order], qp.A[:, order], qp.C[:, order]
+        status = "not_run"
         for kkt, max_iter in (
-            (piqp.KKTSolver.sparse_ldlt, 200),
-            (piqp.KKTSolver.sparse_ldlt_cond, 1000),
+            (piqp.KKTSolver.sparse_ldlt, 50),
+            (piqp.KKTSolver.sparse_multistage, 200),
         ):
-            solver = piqp.SparseSolver()
-            solver.settings.eps_abs = self.eps_abs
-            solver.settings.eps_rel = 1e-9
-            solver.settings.max_iter = max_iter
-            solver.settings.verbose = False
-            solver.settings.kkt_solver = kkt
-            solver.setup(qp.H, qp.g, qp.A, qp.b, qp.C, lower, upper)
-            result = solver.solve()
-            x = np.array(solver.result.x)
-            if result == piqp.PIQP_SOLVED:
-                return x, "solved"
-            status = str(result.name)
-        return x, status
+            x, status = self._piqp_once(H, g, A, qp.b, C, lower, upper, kkt, max_iter)
+            if status == "solved":
+                z = np.empty_like(x)
+                z[order] = x
+                return z, status
+        return self._piqp_once(
+            qp.H, qp.g, qp.A, qp.b, qp.C, lower, upper, piqp.KKTSolver.sparse_ldlt_cond, 1000
+        )
+
+    def _piqp_once(
+        self,
+        H: sp.csc_matrix,
+        g: FloatArray,
+        A: sp.csc_matrix,
+        b: FloatArray,
+        C: sp.csc_matrix,
+        lower: FloatArray,
+        upper: FloatArray,
+        kkt: piqp.KKTSolver,
+        max_iter: int,
+    ) -> tuple[FloatArray, str]:
+        solver = piqp.SparseSolver()
+        solver.settings.eps_abs = self.eps_abs
+        solver.settings.eps_rel = 1e-9
+        solver.settings.max_iter = max_iter
+        solver.settings.verbose = False
+        solver.settings.kkt_solver = kkt
+        solver.setup(sp.csc_matrix(H), g, sp.csc_matrix(A), b, sp.csc_matrix(C), lower, upper)
+        result = solver.solve()
+        x = np.array(solver.result.x)
+        return x, ("solved" if result == piqp.PIQP_SOLVED else str(result.name))
 
     def _solve_proxsuite(self, qp: CentroidalQP) -> tuple[FloatArray, str]:
         solver = proxsuite.proxqp.sparse.QP(qp.H.shape[0], qp.A.shape[0], qp.C.shape[0])
