@@ -2,8 +2,9 @@
 
 Data (:mod:`captrain.data`: validated shards, hash split), model (:mod:`captrain.model`:
 normalised MLP ensemble with a temperature), training (:mod:`captrain.train`), metrics
-(:mod:`captrain.metrics`), MLflow logging and the champion rule (:mod:`captrain.registry`)
-and loading for the planner (:mod:`captrain.inference`).
+(:mod:`captrain.metrics`), MLflow logging and the champion rule (:mod:`captrain.registry`),
+the shipped model folders ``models/<motion>/`` (:mod:`captrain.shipped`) and loading for the
+planner (:mod:`captrain.inference`).
 """
 
 from captrain.data import LabelledData, load_motion, split, validation_mask

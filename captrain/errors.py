@@ -40,3 +40,19 @@ class FeatureSchemaError(CaptrainError):
 
 class ModelNotFoundError(CaptrainError):
     """No model at a registry URI or local path, and no shipped fallback."""
+
+
+class ShippedModelError(CaptrainError):
+    """A folder of shipped models is not one ``cap-register`` can register.
+
+    Attributes:
+        folder: The folder refused.
+        reason: What is wrong with it.
+        fix: What to do about it.
+    """
+
+    def __init__(self, folder: str, reason: str, fix: str) -> None:
+        self.folder = folder
+        self.reason = reason
+        self.fix = fix
+        super().__init__(f"{folder}: {reason}. {fix}")

@@ -3,14 +3,18 @@
 :meth:`CapturabilityModel.load` takes a registry URI (``models:/capturability-zero_step@champion``
 or ``models:/capturability-zero_step/3``) or a local path (an MLflow model folder, or a
 folder of :func:`captrain.model.save_classifier`). When the registry has no such model or
-alias it falls back to the shipped copy ``<shipped_dir>/<name>`` (default: the repository's
-``models/``). The loaded model's feature names and feature schema version must equal those
-of :mod:`capgen.features` (else :class:`~captrain.errors.FeatureSchemaError`), and
-:attr:`CapturabilityModel.resolved` records what was loaded.
+alias it falls back to the shipped copy ``<shipped_dir>/<motion>`` (the motion of the name
+``capturability-<motion>``; default folder: the repository's ``models/``, written by
+``cap-ship``, see ``models/README.md``). The loaded model's feature names and feature schema
+version must equal those of :mod:`capgen.features` (else
+:class:`~captrain.errors.FeatureSchemaError`), and :attr:`CapturabilityModel.resolved`
+records what was loaded: for a folder with a ``registered.json`` (a shipped copy), the
+registered name, version and run it was shipped from.
 """
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,8 +31,11 @@ from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from captrain.errors import FeatureSchemaError, ModelNotFoundError
 from captrain.model import SPEC_FILE, CapturabilityClassifier, load_classifier
 from captrain.pyfunc import CapturabilityPyfunc
+from captrain.registry import motion_of_registered
 
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "models"
+#: The file of a shipped folder that says where it was shipped from (written by ``cap-ship``).
+SHIPPED_RECORD = "registered.json"
 _MODELS_URI = re.compile(r"^models:/(?P<name>[^/@]+)(?:@(?P<alias>[^/]+)|/(?P<version>\d+))$")
 
 
@@ -41,7 +48,8 @@ class ResolvedModel:
         source: ``registry``, ``local`` or ``shipped`` (the fallback).
         location: What was loaded: ``models:/<name>/<version>`` or a folder.
         name: Registered name, when known.
-        version: Registered version, when loaded from the registry.
+        version: Registered version: the one loaded from the registry, or for a shipped
+            folder the one it was copied from (its ``registered.json``); else None.
         run_id: MLflow run that logged it, when known.
     """
 
@@ -89,17 +97,24 @@ class CapturabilityModel:
                 raise ModelNotFoundError(
                     f"{text}: expected models:/<name>@<alias> or models:/<name>/<version>"
                 )
-            return cls(_load_folder(Path(text)), ResolvedModel(text, "local", text))
+            return cls(_load_folder(Path(text)), _resolved_folder(text, "local", Path(text)))
         name = match["name"]
         resolved = _resolve(text, name, match["alias"], match["version"], tracking_uri)
         if resolved is None:
-            fallback = Path(shipped_dir) / name
+            motion = motion_of_registered(name)
+            fallback = Path(shipped_dir) / motion
             if not fallback.is_dir():
                 raise ModelNotFoundError(
                     f"{text}: not in the registry at {tracking_uri or mlflow.get_tracking_uri()} "
                     f"and no shipped model at {fallback}"
                 )
-            return cls(_load_folder(fallback), ResolvedModel(text, "shipped", str(fallback), name))
+            model = cls(_load_folder(fallback), _resolved_folder(text, "shipped", fallback, name))
+            if model.motion != motion:
+                raise ModelNotFoundError(
+                    f"{text}: the shipped model at {fallback} is a {model.motion} model, not "
+                    f"{motion}; ship the right one with `cap-ship motion={motion}`"
+                )
+            return model
         client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
         source = client.get_model_version_download_uri(name, str(resolved.version))
         local = mlflow.artifacts.download_artifacts(artifact_uri=source, tracking_uri=tracking_uri)
@@ -120,6 +135,32 @@ def _resolve(
         return None
     location = f"models:/{name}/{mv.version}"
     return ResolvedModel(requested, "registry", location, name, str(mv.version), mv.run_id)
+
+
+def _resolved_folder(
+    requested: str, source: str, folder: Path, name: str | None = None
+) -> ResolvedModel:
+    """What a folder is: its ``registered.json`` (if any) gives the name, version and run."""
+    record: dict[str, object] = {}
+    if (folder / SHIPPED_RECORD).is_file():
+        try:
+            loaded = json.loads((folder / SHIPPED_RECORD).read_text())
+        except (OSError, ValueError):
+            loaded = {}
+        record = loaded if isinstance(loaded, dict) else {}
+
+    def text(key: str) -> str | None:
+        value = record.get(key)
+        return None if value is None else str(value)
+
+    return ResolvedModel(
+        requested,
+        source,
+        str(folder),
+        text("registered_name") or name,
+        text("version"),
+        text("run_id"),
+    )
 
 
 def _load_folder(folder: Path) -> CapturabilityClassifier:

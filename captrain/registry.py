@@ -32,11 +32,38 @@ from captrain.pyfunc import ARTIFACT_KEY, CapturabilityPyfunc
 CHAMPION = "champion"
 TAG_ACCURACY = "test_accuracy"
 TAG_TEST_SHA = "test_set_sha256"
+#: Run tags of a training run that identify its data: the training dataset's manifest and
+#: content hashes, the test dataset's manifest hash and its content hash (``test_set_sha256``).
+DATASET_HASH_TAGS = (
+    "dataset_manifest_sha256",
+    "dataset_content_sha256",
+    "test_manifest_sha256",
+    TAG_TEST_SHA,
+)
+_PREFIX = "capturability-"
 
 
 def registered_name(motion: str) -> str:
     """Registry name of a motion's classifier."""
-    return f"capturability-{motion}"
+    return f"{_PREFIX}{motion}"
+
+
+def motion_of_registered(name: str) -> str:
+    """The motion of a registered name (``capturability-zero_step`` -> ``zero_step``); a name
+    without the prefix is returned as it is."""
+    return name.removeprefix(_PREFIX)
+
+
+def version_tags(
+    test_accuracy: float, test_set_sha256: str, motion: str, feature_schema_version: int
+) -> dict[str, str]:
+    """The tags of a registered version (module doc), as strings."""
+    return {
+        TAG_ACCURACY: repr(float(test_accuracy)),
+        TAG_TEST_SHA: test_set_sha256,
+        "motion": motion,
+        "feature_schema_version": str(feature_schema_version),
+    }
 
 
 def _requirements() -> list[str]:

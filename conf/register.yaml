@@ -1,15 +1,17 @@
-# cap-register: copy a registered classifier into the shipped models folder (the fallback of
-# captrain.inference). Schema: workflows/config.py RegisterConfig.
-#   cap-register motion=zero_step              # the champion
-#   cap-register motion=all version=null out=models
+# cap-register: register shipped model folders (models/<motion>/, written by cap-ship) into a
+# registry as capturability-<motion>, with the version tags of training and the champion rule
+# (captrain.registry.promote_if_better). Schema: workflows/config.py RegisterConfig.
+#   cap-register models/                      # every models/<motion>/ (= models=models/)
+#   cap-register models/zero_step             # one folder
+#   cap-register models/ tracking_uri=http://server:5000 accuracy_floor=0.95
 defaults:
   - register_schema
   - _self_
 
-motion: zero_step         # a motion or all
-version: null             # null: the champion alias
-out: models               # <out>/capturability-<motion>/ (MLflow model folder)
+models: models            # folder of shipped models, or one model folder
 tracking_uri: null        # null: sqlite:///<cwd>/mlruns/mlflow.db
+experiment: captrain      # runs register-shipped-<motion> log the folder as their `model` artifact
+accuracy_floor: 0.9       # [-] test accuracy needed to become champion (as cap-train)
 
 hydra:
   job:

@@ -7,6 +7,7 @@ temporary MLflow SQLite store; the loaded models are compared with the plain MLf
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,9 +22,9 @@ from captrain.errors import FeatureSchemaError, ModelNotFoundError
 from captrain.inference import CapturabilityModel
 from captrain.model import CapturabilityClassifier, save_classifier
 from captrain.synthetic import write_synthetic_dataset
-from workflows import register as register_cli
+from workflows import ship as ship_cli
 from workflows import train as train_cli
-from workflows.config import MlflowConfig, RegisterConfig, TrainConfig
+from workflows.config import MlflowConfig, ShipConfig, TrainConfig
 
 URI = "models:/capturability-zero_step@champion"
 
@@ -83,22 +84,35 @@ def test_shipped_copy_loads_locally_and_as_fallback_like_plain_mlflow(
     store: tuple[str, Path], empty_store: str, tmp_path: Path
 ) -> None:
     uri, _ = store
-    (shipped,) = register_cli.run(RegisterConfig(out=str(tmp_path / "models"), tracking_uri=uri))
-    assert shipped == tmp_path / "models" / "capturability-zero_step"
-    registry = CapturabilityModel.load(URI, tracking_uri=uri).predict_proba(_batch())
-    local = CapturabilityModel.load(shipped)
+    (shipped,) = ship_cli.run(ShipConfig(out=str(tmp_path / "models"), tracking_uri=uri))
+    folder = shipped.folder
+    assert folder == tmp_path / "models" / "zero_step"  # <shipped_dir>/<motion>
+    from_registry = CapturabilityModel.load(URI, tracking_uri=uri)
+    registry = from_registry.predict_proba(_batch())
+    local = CapturabilityModel.load(folder)
     assert local.resolved.source == "local"
     assert np.allclose(local.predict_proba(_batch()), registry)
-    # A registry without the model falls back to the shipped copy.
+    # A registry without the model falls back to the shipped copy, and records the version
+    # and run it was shipped from (its registered.json).
     fallback = CapturabilityModel.load(
         URI, tracking_uri=empty_store, shipped_dir=tmp_path / "models"
     )
-    assert fallback.resolved.source == "shipped" and fallback.resolved.version is None
+    assert fallback.resolved.source == "shipped" and fallback.resolved.location == str(folder)
+    assert (fallback.resolved.name, fallback.resolved.version) == ("capturability-zero_step", "1")
+    assert fallback.resolved.run_id == from_registry.resolved.run_id
     assert np.allclose(fallback.predict_proba(_batch()), registry)
     # The plain MLflow client: a DataFrame of feature columns in, probabilities out.
-    pyfunc = mlflow.pyfunc.load_model(str(shipped))
+    pyfunc = mlflow.pyfunc.load_model(str(folder))
     frame = pd.DataFrame(_batch()[:4], columns=list(feature_names(CaptureMotion.ZERO_STEP)))
     assert np.allclose(pyfunc.predict(frame), registry[:4])
+    # A folder of another motion's name holding this model is no fallback for that motion.
+    shutil.copytree(folder, tmp_path / "models" / "one_step_foot")
+    with pytest.raises(ModelNotFoundError, match="is a zero_step model, not one_step_foot"):
+        CapturabilityModel.load(
+            "models:/capturability-one_step_foot@champion",
+            tracking_uri=empty_store,
+            shipped_dir=tmp_path / "models",
+        )
 
 
 def test_no_model_anywhere_is_a_clear_error(empty_store: str, tmp_path: Path) -> None:

@@ -202,6 +202,20 @@ def test_tracked_run_registers_champion_and_worse_model_does_not_take_it(
         "rows_dropped_null",
     ):
         assert name in run.data.metrics
+    # Lineage: the training and test folders are the run's dataset inputs, as generation
+    # logs them (name capgen-<motion>, source the folder, digest from the manifest).
+    assert run.inputs is not None
+    inputs = {
+        next(t.value for t in d.tags if t.key == "mlflow.data.context"): d.dataset
+        for d in run.inputs.dataset_inputs
+    }
+    assert set(inputs) == {"training", "testing"}
+    for context, folder in (("training", datasets[0]), ("testing", datasets[1])):
+        dataset = inputs[context]
+        assert dataset.name == "capgen-zero_step"
+        assert dataset.digest == load_motion(folder, "zero_step").manifest_sha256[:16]
+        assert str((folder / "zero_step").resolve()) in dataset.source
+        assert "captured" in dataset.schema
     artifacts = {a.path for a in client.list_artifacts(first.run_id, "evaluation")}
     assert artifacts == {
         f"evaluation/{n}"

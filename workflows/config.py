@@ -187,7 +187,7 @@ __all__ += [
 ]
 
 
-# --- Training (cap-train, cap-register) --------------------------------------------------------
+# --- Training (cap-train, cap-ship, cap-register) --------------------------------------------
 
 
 @dataclass
@@ -238,29 +238,55 @@ class TrainConfig:
 
 
 @dataclass
-class RegisterConfig:
-    """Configuration of ``cap-register``: copy a registered model into the shipped folder.
+class ShipConfig:
+    """Configuration of ``cap-ship``: copy registered models into the shipped folder.
 
     Attributes:
-        motion: Capture motion or ``all``.
-        version: Registered version to ship (``null``: the ``champion`` alias).
-        out: Folder of shipped models; the model goes to ``<out>/capturability-<motion>``.
-        tracking_uri: MLflow tracking URI (``null``: ``sqlite:///<cwd>/mlruns/mlflow.db``).
+        motion: Capture motion or ``all`` for the four.
+        version: Registered version to ship (``null``: the one ``alias`` points to); only
+            with a single motion.
+        alias: Alias shipped when ``version`` is ``null``.
+        out: Folder of shipped models; a model goes to ``<out>/<motion>/`` (MLflow model
+            folder plus ``metrics.json``, ``params.json``, ``config.yaml``,
+            ``registered.json``; see :mod:`captrain.shipped`).
+        tracking_uri: MLflow tracking and registry URI (``null``:
+            ``sqlite:///<cwd>/mlruns/mlflow.db``).
     """
 
     motion: str = "zero_step"
     version: int | None = None
+    alias: str = "champion"
     out: str = "models"
     tracking_uri: str | None = None
 
 
+@dataclass
+class RegisterConfig:
+    """Configuration of ``cap-register``: register shipped model folders into a registry.
+
+    Attributes:
+        models: The folder of shipped models (every ``<models>/<motion>/``) or one model
+            folder; ``cap-register models/`` is ``cap-register models=models/``.
+        tracking_uri: MLflow tracking and registry URI (``null``:
+            ``sqlite:///<cwd>/mlruns/mlflow.db``).
+        experiment: Experiment of the registering runs (``register-shipped-<motion>``).
+        accuracy_floor: Test accuracy a version needs to become champion [-].
+    """
+
+    models: str = "models"
+    tracking_uri: str | None = None
+    experiment: str = "captrain"
+    accuracy_floor: float = 0.9
+
+
 def register_training_configs() -> None:
-    """Register ``train_schema`` and ``register_schema`` (idempotent)."""
+    """Register ``train_schema``, ``ship_schema`` and ``register_schema`` (idempotent)."""
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
+    cs.store(name="ship_schema", node=ShipConfig)
     cs.store(name="register_schema", node=RegisterConfig)
 
 
 register_training_configs()
 
-__all__ += ["RegisterConfig", "TrainConfig", "register_training_configs"]
+__all__ += ["RegisterConfig", "ShipConfig", "TrainConfig", "register_training_configs"]

@@ -44,7 +44,7 @@ from capgen.generation import (
     generate,
 )
 from capgen.kinodynamics.optimizer import KinoDynamicSettings
-from capgen.shards import file_sha256
+from capgen.shards import MANIFEST_NAME, file_sha256
 from workflows.config import CONF_DIR, GenerateConfig, RayConfig, robot_config_of
 
 
@@ -215,21 +215,25 @@ def _log_motion(motion: MotionSummary) -> None:
             f"config_hash.{m}": motion.config_hash,
         }
     )
-    mlflow.log_input(_dataset(motion, manifest_sha), context="generation")
+    mlflow.log_input(
+        manifest_dataset(motion.motion_dir, motion.motion, manifest_sha), context="generation"
+    )
 
 
-def _dataset(motion: MotionSummary, manifest_sha: str) -> MetaDataset:
-    """The motion's folder as an MLflow dataset (source path, schema, digest from the
-    manifest), built from the manifest alone: no data is loaded."""
-    with motion.manifest.open() as stream:
+def manifest_dataset(motion_dir: Path, motion: str, manifest_sha: str) -> MetaDataset:
+    """A motion folder as an MLflow dataset, built from its manifest alone (no data is
+    loaded): name ``capgen-<motion>``, source the folder's absolute path, schema the shard
+    columns, digest the first 16 hex digits of the manifest's SHA-256. Generation and
+    training log the same folder as the same dataset, which links their runs."""
+    with (motion_dir / MANIFEST_NAME).open() as stream:
         columns = json.load(stream)["columns"]
     types = {"string": DataType.string, "bool": DataType.boolean, "double": DataType.double}
     schema = Schema([ColSpec(types.get(c["type"], DataType.string), c["name"]) for c in columns])
     with warnings.catch_warnings():  # mlflow registers the local source class twice
         warnings.filterwarnings("ignore", "The specified dataset source can be interpreted")
-        source = resolve_dataset_source(str(motion.motion_dir.resolve()))
+        source = resolve_dataset_source(str(motion_dir.resolve()))
     return MetaDataset(  # type: ignore[abstract]  # mlflow's own stub; profile is optional
-        source, name=f"capgen-{motion.motion}", digest=manifest_sha[:16], schema=schema
+        source, name=f"capgen-{motion}", digest=manifest_sha[:16], schema=schema
     )
 
 

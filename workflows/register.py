@@ -1,71 +1,206 @@
-"""``cap-register``: copy a registered classifier into the shipped models folder.
+"""``cap-register``: register the shipped model folders ``models/<motion>/`` into a registry.
 
-    cap-register motion=zero_step               # the champion -> models/capturability-zero_step
-    cap-register motion=all version=null out=models
+    cap-register models/                         # every models/<motion>/ (= models=models/)
+    cap-register models/zero_step                # one folder
+    cap-register models/ tracking_uri=http://server:5000 accuracy_floor=0.95
 
-The copy is the MLflow model folder itself, so :class:`captrain.inference.CapturabilityModel`
-loads it as its fallback when the registry has no such model.
+Every folder is checked before anything is registered (:func:`captrain.shipped.read_shipped`:
+an MLflow model of a capturability classifier whose feature schema is that of
+:mod:`capgen.features`, named after its motion, with the ``metrics.json`` of ``cap-ship``); a bad
+folder stops the command naming the folder and the fix, and nothing is registered. Then, per
+folder, a run ``register-shipped-<motion>`` (experiment ``captrain``) logs the folder's
+params, metrics and dataset hashes and the model files as its ``model`` artifact (so the
+version's source is in the artifact store, not a local path), the model is registered as
+``capturability-<motion>`` with the version tags of training, and the champion rule
+(:func:`captrain.registry.promote_if_better`, floor ``accuracy_floor``) decides whether the
+``champion`` alias moves; the run is tagged with the decision and its reason.
+
+The inverse, registry -> ``models/``, is ``cap-ship``.
 """
 
 from __future__ import annotations
 
+import re
 import shutil
-from dataclasses import replace
+import sys
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import hydra
-import mlflow.artifacts
+import mlflow
 from hydra.utils import get_original_cwd
 from mlflow import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
-from captrain.errors import ModelNotFoundError
-from captrain.inference import CapturabilityModel
-from captrain.registry import champion_version, registered_name
+from captrain.errors import ShippedModelError
+from captrain.registry import PromotionDecision, promote_if_better
+from captrain.shipped import (
+    REGISTERED_FILE,
+    ShippedModel,
+    read_shipped,
+    redact_uri,
+    shipped_folders,
+)
 from workflows.config import CONF_DIR, RegisterConfig
-from workflows.generate import default_tracking_uri
-from workflows.train import motions_of
+from workflows.generate import absolute_tracking_uri, default_tracking_uri, ensure_experiment
+
+#: Hydra options followed by a value (``--config-name train``): that value is no folder.
+_VALUE_OPTIONS = frozenset(
+    {"--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--config-name", "-cn"}
+    | {"--config-dir", "-cd", "--experimental-rerun"}
+)
+_INFO_OPTIONS = frozenset({"--info", "-i"})
+_INFO_CHOICES = frozenset({"all", "config", "defaults", "defaults-tree", "plugins", "searchpath"})
+_PLAIN_VALUE = re.compile(r"^[A-Za-z0-9_./:@+~-]+$")
 
 
-def run(cfg: RegisterConfig) -> list[Path]:
-    """Ship the chosen version of every motion of ``cfg``; returns the folders written."""
+@dataclass(frozen=True)
+class Registration:
+    """One registered folder: its version, the run that logged it and the champion decision."""
+
+    shipped: ShippedModel
+    name: str
+    version: str
+    run_id: str
+    promotion: PromotionDecision
+
+
+def run(cfg: RegisterConfig) -> list[Registration]:
+    """Register every folder of ``cfg.models`` (module doc); paths should be absolute."""
     uri = cfg.tracking_uri or default_tracking_uri(Path.cwd())
-    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
-    written = []
-    for motion in motions_of(cfg.motion):
-        name = registered_name(motion)
-        version = str(cfg.version) if cfg.version is not None else champion_version(client, name)
-        if version is None:
-            raise ModelNotFoundError(f"{name} has no champion in {uri}; give version=<n>")
-        source = client.get_model_version_download_uri(name, version)
-        target = Path(cfg.out) / name
-        staging = target.with_name(f".tmp-{name}")
-        shutil.rmtree(staging, ignore_errors=True)
-        staging.parent.mkdir(parents=True, exist_ok=True)
-        downloaded = mlflow.artifacts.download_artifacts(
-            artifact_uri=source, dst_path=str(staging), tracking_uri=uri
+    folders = shipped_folders(Path(cfg.models))
+    shipped = [read_shipped(f) for f in folders]  # all checked before any registration
+    motions = [s.motion for s in shipped]
+    twice = sorted({m for m in motions if motions.count(m) > 1})
+    if twice:
+        raise ShippedModelError(
+            cfg.models,
+            f"holds more than one {twice} model",
+            "Keep one folder per motion (models/<motion>/)",
         )
-        CapturabilityModel.load(downloaded)  # refuses a model of another feature schema
-        shutil.rmtree(target, ignore_errors=True)
-        Path(downloaded).rename(target)
-        shutil.rmtree(staging, ignore_errors=True)
-        written.append(target)
-    return written
+    experiment_id = ensure_experiment(uri, cfg.experiment)
+    mlflow.set_tracking_uri(uri)
+    if mlflow.active_run() is not None:  # a run leaked by a caller would become our parent
+        mlflow.end_run("KILLED")
+    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    return [_register(s, experiment_id, client, cfg.accuracy_floor) for s in shipped]
+
+
+def _register(
+    shipped: ShippedModel, experiment_id: str, client: MlflowClient, floor: float
+) -> Registration:
+    """One folder: a run that logs it, a registered version with tags, the champion rule."""
+    name = shipped.name
+    source = shipped.registered
+    with mlflow.start_run(
+        experiment_id=experiment_id, run_name=f"register-shipped-{shipped.motion}"
+    ) as active:
+        run_id = active.info.run_id
+        if shipped.params:
+            mlflow.log_params(shipped.params)
+        mlflow.log_metrics({k: v for k, v in shipped.metrics.items() if v is not None})
+        mlflow.set_tags(
+            shipped.dataset
+            | {"motion": shipped.motion, "shipped.folder": str(shipped.folder)}
+            | {f"shipped.{k}": str(source[k]) for k in _SOURCE_KEYS if source.get(k) is not None}
+        )
+        with tempfile.TemporaryDirectory() as tmp:
+            files = Path(tmp) / "model"
+            shutil.copytree(
+                shipped.folder, files, ignore=shutil.ignore_patterns(REGISTERED_FILE, ".*")
+            )
+            mlflow.log_artifacts(str(files), artifact_path="model")
+        version = mlflow.register_model(
+            f"runs:/{run_id}/model", name, tags=shipped.version_tags()
+        ).version
+        promotion = promote_if_better(
+            client, name, str(version), shipped.test_accuracy, shipped.test_set_sha256, floor
+        )
+        mlflow.set_tags(
+            {
+                "registered_version": str(version),
+                "promotion.promoted": str(promotion.promoted).lower(),
+                "promotion.reason": promotion.reason,
+            }
+        )
+    return Registration(shipped, name, str(version), run_id, promotion)
+
+
+#: ``registered.json`` keys copied to the registering run as ``shipped.<key>`` tags.
+_SOURCE_KEYS = ("registered_name", "version", "run_id", "tracking_uri")
+
+
+def positional_to_override(argv: Sequence[str]) -> list[str]:
+    """``cap-register models/`` -> ``cap-register models=models/``: a bare argument (no ``=``,
+    not an option or an option's value) becomes the override ``models=<arg>``, quoted for
+    Hydra when it holds characters outside ``[A-Za-z0-9_./:@+~-]``. One at most."""
+    out: list[str] = []
+    positional = 0
+    skip = False
+    for i, arg in enumerate(argv):
+        if skip:
+            skip = False
+            out.append(arg)
+            continue
+        if arg in _VALUE_OPTIONS:
+            skip = True
+        elif arg in _INFO_OPTIONS:
+            skip = i + 1 < len(argv) and argv[i + 1] in _INFO_CHOICES
+        elif not arg.startswith("-") and "=" not in arg:
+            positional += 1
+            if positional > 1:
+                raise SystemExit(
+                    f"cap-register takes one folder (models/ or models/<motion>), got {arg!r} "
+                    "as a second one"
+                )
+            arg = f"models={_hydra_value(arg)}"
+        out.append(arg)
+    return out
+
+
+def _hydra_value(text: str) -> str:
+    """``text`` as a Hydra override value: as it is when plain, else single-quoted."""
+    if _PLAIN_VALUE.match(text):
+        return text
+    escaped = re.sub(r"(\\*)'", lambda m: m[1] * 2 + "\\'", text)
+    escaped = re.sub(r"(\\+)$", lambda m: m[1] * 2, escaped)
+    return f"'{escaped}'"
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="register")
-def main(dict_cfg: DictConfig) -> None:
-    """Hydra entry point: config -> :class:`RegisterConfig` -> :func:`run`."""
+def _main(dict_cfg: DictConfig) -> None:
+    """Hydra entry point: config -> :class:`RegisterConfig` -> :func:`run`; a bad folder
+    exits with status 1, its error on stderr."""
     cfg = OmegaConf.to_object(dict_cfg)
     assert isinstance(cfg, RegisterConfig)
     cwd = Path(get_original_cwd())
-    uri = cfg.tracking_uri or default_tracking_uri(cwd)
-    for path in run(replace(cfg, out=str((cwd / cfg.out).resolve()), tracking_uri=uri)):
-        print(f"shipped {path}")
+    uri = absolute_tracking_uri(cfg.tracking_uri, cwd)
+    models = str((cwd / cfg.models).resolve())
+    try:
+        registrations = run(replace(cfg, models=models, tracking_uri=uri))
+    except ShippedModelError as e:
+        print(f"cap-register: nothing registered: {e}", file=sys.stderr)
+        sys.exit(1)
+    for r in registrations:
+        verdict = "champion" if r.promotion.promoted else "not champion"
+        print(
+            f"registered {r.shipped.folder} as {r.name} v{r.version} (run {r.run_id}, test "
+            f"accuracy {r.shipped.test_accuracy:.4f}) in {redact_uri(uri)}"
+        )
+        print(f"  {verdict}: {r.promotion.reason}")
+
+
+def main() -> None:
+    """Console script ``cap-register``: the positional folder rewritten (see
+    :func:`positional_to_override`), then Hydra."""
+    sys.argv = [sys.argv[0], *positional_to_override(sys.argv[1:])]
+    _main()
 
 
 if __name__ == "__main__":
     main()
 
 
-__all__ = ["main", "run"]
+__all__ = ["Registration", "main", "positional_to_override", "run"]

@@ -6,12 +6,15 @@
 
 Every dataset is validated and read before any run starts (a bad shard stops here, naming
 the file). One parent run (experiment ``captrain``) holds one child run per motion: the
-config as parameters, per-epoch losses and accuracies, the test metrics with 95 % Wilson
-intervals, ROC AUC, Brier score and ECE, the figures, the normalisation statistics and the
-dataset hashes; the model is logged as a pyfunc, registered as ``capturability-<motion>``
-and made ``champion`` by :func:`captrain.registry.promote_if_better` (the run is tagged with
-the decision and its reason). Runs end and torch's thread count is restored whatever
-happens, so Hydra multirun jobs in one process do not leak into each other.
+config as parameters, the training and test folders as dataset inputs (contexts
+``training`` and ``testing``, the same datasets the generation runs logged: lineage),
+per-epoch losses and accuracies, the test metrics with 95 % Wilson intervals, ROC AUC, Brier
+score and ECE, the figures, the normalisation statistics and the dataset hashes; the model
+is logged as a pyfunc, registered as ``capturability-<motion>`` and made ``champion`` by
+:func:`captrain.registry.promote_if_better` (the run is tagged with the decision and its
+reason). Runs end and torch's thread count is restored whatever happens, so Hydra multirun
+jobs in one process do not leak into each other. ``cap-ship`` copies a registered version
+into ``models/<motion>/``.
 """
 
 from __future__ import annotations
@@ -32,20 +35,25 @@ from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
 
 from capgen.capture.problem import MOTIONS
-from captrain.data import LabelledData, load_motion
+from captrain.data import LabelledData, load_motion, motion_dir_of
 from captrain.plots import save_figures
 from captrain.registry import (
-    TAG_ACCURACY,
     TAG_TEST_SHA,
     LoggedModel,
     PromotionDecision,
     log_classifier,
     promote_if_better,
     registered_name,
+    version_tags,
 )
 from captrain.train import EpochLog, TrainResult, TrainSettings, train
 from workflows.config import CONF_DIR, TrainConfig
-from workflows.generate import absolute_tracking_uri, default_tracking_uri, ensure_experiment
+from workflows.generate import (
+    absolute_tracking_uri,
+    default_tracking_uri,
+    ensure_experiment,
+    manifest_dataset,
+)
 
 
 @dataclass(frozen=True)
@@ -118,9 +126,19 @@ def run(cfg: TrainConfig) -> list[MotionOutcome]:
             with mlflow.start_run(
                 experiment_id=experiment_id, run_name=f"train-{motion}", nested=True
             ) as child:
+                _log_datasets(cfg, data[motion], tests[motion])
                 outcome = _train_motion(cfg, settings, data[motion], tests[motion])
                 outcomes.append(replace(outcome, run_id=child.info.run_id))
     return outcomes
+
+
+def _log_datasets(cfg: TrainConfig, data: LabelledData, test: LabelledData) -> None:
+    """The training and test folders as the run's dataset inputs (contexts ``training`` and
+    ``testing``): the datasets the generation runs logged, so lineage links the runs."""
+    for root, labelled, context in ((cfg.data, data, "training"), (cfg.test_data, test, "testing")):
+        folder = motion_dir_of(Path(root), labelled.motion)
+        dataset = manifest_dataset(folder, labelled.motion, labelled.manifest_sha256)
+        mlflow.log_input(dataset, context=context)
 
 
 def _train_motion(
@@ -155,12 +173,12 @@ def _train_motion(
     mlflow.set_tags(hashes)
     _log_artifacts(result, hashes, data.motion)
     name = registered_name(data.motion) if cfg.register else None
-    tags = {
-        TAG_ACCURACY: repr(result.test.accuracy),
-        TAG_TEST_SHA: test.content_sha256,
-        "motion": data.motion,
-        "feature_schema_version": str(result.classifier.spec.feature_schema_version),
-    }
+    tags = version_tags(
+        result.test.accuracy,
+        test.content_sha256,
+        data.motion,
+        result.classifier.spec.feature_schema_version,
+    )
     example = pd.DataFrame(test.features[:2], columns=list(test.feature_names))
     model = log_classifier(result.classifier, example, name, tags)
     promotion = None

@@ -1,0 +1,276 @@
+"""Shipped models: ``cap-ship`` (registry -> ``models/<motion>/``) and ``cap-register``
+(``models/`` -> registry), the folder layout, plain-MLflow loading in a fresh process, the
+champion rule on registration, refused folders and the positional ``cap-register models/``.
+
+One small model is trained on synthetic capgen-format shards into a real temporary MLflow
+SQLite store (no mocks); every registry below is a fresh SQLite store in ``tmp_path``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hydra import compose, initialize_config_dir
+from mlflow import MlflowClient
+from omegaconf import OmegaConf
+
+from captrain.errors import ModelNotFoundError, ShippedModelError
+from captrain.inference import CapturabilityModel
+from captrain.registry import CHAMPION, TAG_ACCURACY, TAG_TEST_SHA, registered_name
+from captrain.shipped import METADATA_FILES, read_shipped
+from captrain.synthetic import write_synthetic_dataset
+from workflows import register as register_cli
+from workflows import ship as ship_cli
+from workflows import train as train_cli
+from workflows.config import CONF_DIR, MlflowConfig, RegisterConfig, ShipConfig, TrainConfig
+
+NAME = registered_name("zero_step")
+URI = f"models:/{NAME}@{CHAMPION}"
+BATCH = np.array(
+    [
+        [0.0, 0.085, 0.03, 0.1, 0.86, 20.0, -5.0, 0.0],
+        [0.0, 0.085, -0.05, 0.06, 0.86, -30.0, 10.0, 0.0],
+    ]
+)
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, str]:
+    """A tracking URI holding ``capturability-zero_step`` v1 as champion, and its run id."""
+    root = tmp_path_factory.mktemp("ship-source")
+    write_synthetic_dataset(root / "train", samples=300, seed=5, shard_size=150)
+    write_synthetic_dataset(root / "test", samples=100, seed=6, shard_size=100)
+    uri = f"sqlite:///{root / 'mlflow.db'}"
+    cfg = TrainConfig(
+        data=str(root / "train"),
+        test_data=str(root / "test"),
+        hidden=[16, 16],
+        learning_rate=3e-3,
+        batch_size=64,
+        max_epochs=15,
+        accuracy_floor=0.0,
+        mlflow=MlflowConfig(tracking_uri=uri, experiment="captrain"),
+    )
+    (outcome,) = train_cli.run(cfg)
+    assert outcome.promotion is not None and outcome.promotion.promoted
+    assert outcome.result.test.accuracy >= 0.9  # above cap-register's default floor
+    return uri, outcome.run_id
+
+
+@pytest.fixture(scope="module")
+def models(source: tuple[str, str], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A shipped models folder (``<models>/zero_step``) shipped from ``source``; read only."""
+    out = tmp_path_factory.mktemp("shipped") / "models"
+    ship_cli.run(ShipConfig(out=str(out), tracking_uri=source[0]))
+    return out
+
+
+def _fresh(tmp_path: Path) -> str:
+    return f"sqlite:///{tmp_path / 'registry.db'}"
+
+
+# --- cap-ship ----------------------------------------------------------------------------------
+
+
+def test_ship_writes_a_small_folder_with_metadata_that_plain_mlflow_loads(
+    source: tuple[str, str], tmp_path: Path
+) -> None:
+    uri, run_id = source
+    out = tmp_path / "models"
+    (shipped,) = ship_cli.run(ShipConfig(out=str(out), tracking_uri=uri))
+    folder = out / "zero_step"
+    assert shipped.folder == folder and sorted(p.name for p in out.iterdir()) == ["zero_step"]
+    assert {"MLmodel", "python_model.pkl", *METADATA_FILES} <= {p.name for p in folder.iterdir()}
+    assert sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()) < 1_000_000
+
+    client = MlflowClient(uri, uri)
+    run = client.get_run(run_id)
+    tags = client.get_model_version(NAME, "1").tags
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["run_id"] == run_id
+    assert metrics["metrics"] == pytest.approx(run.data.metrics)
+    for name in ("test_accuracy_ci95_lo", "test_precision", "test_recall_ci95_hi", "test_ece"):
+        assert name in metrics["metrics"]
+    assert {"test_roc_auc", "test_brier"} <= set(metrics["metrics"])
+    assert metrics["dataset"][TAG_TEST_SHA] == tags[TAG_TEST_SHA]
+    assert metrics["dataset"]["dataset_manifest_sha256"] == run.data.tags["dataset_manifest_sha256"]
+    assert repr(metrics["metrics"][TAG_ACCURACY]) == tags[TAG_ACCURACY]
+    registered = json.loads((folder / "registered.json").read_text())
+    assert (registered["registered_name"], registered["version"]) == (NAME, "1")
+    assert registered["run_id"] == run_id and registered["tracking_uri"] == uri
+    assert registered["aliases"] == [CHAMPION]
+    assert json.loads((folder / "params.json").read_text()) == run.data.params
+    config = yaml.safe_load((folder / "config.yaml").read_text())
+    assert config["hidden"] == [16, 16] and config["learning_rate"] == 0.003
+    assert config["mlflow"]["experiment"] == "captrain" and config["mlflow"]["run_name"] is None
+
+    # A plain MLflow client in a fresh process, outside the repository: the signature's
+    # columns in, probabilities out.
+    code = (
+        "import json, sys, mlflow.pyfunc, pandas as pd\n"
+        "m = mlflow.pyfunc.load_model(sys.argv[1])\n"
+        "names = m.metadata.get_input_schema().input_names()\n"
+        "frame = pd.DataFrame(json.loads(sys.argv[2]), columns=names)\n"
+        "print(json.dumps([float(p) for p in m.predict(frame)]))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(folder), json.dumps(BATCH.tolist())],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    p = np.array(json.loads(done.stdout.strip().splitlines()[-1]))
+    assert p.shape == (2,) and np.all((p >= 0.0) & (p <= 1.0))
+    registry = CapturabilityModel.load(URI, tracking_uri=uri).predict_proba(BATCH)
+    assert np.allclose(p, registry)
+
+
+def test_reship_replaces_the_folder_and_a_failed_ship_keeps_the_old_one(
+    source: tuple[str, str], tmp_path: Path
+) -> None:
+    uri, _ = source
+    out = tmp_path / "models"
+    ship_cli.run(ShipConfig(out=str(out), tracking_uri=uri))
+    (out / "zero_step" / "stale.txt").write_text("from an older copy")
+    ship_cli.run(ShipConfig(out=str(out), version=1, tracking_uri=uri))
+    assert not (out / "zero_step" / "stale.txt").exists()
+    (out / "zero_step" / "stale.txt").write_text("kept")
+    with pytest.raises(ModelNotFoundError, match="has no version 99"):
+        ship_cli.run(ShipConfig(out=str(out), version=99, tracking_uri=uri))
+    with pytest.raises(ModelNotFoundError, match="capturability-one_step_foot has no alias"):
+        ship_cli.run(ShipConfig(motion="all", out=str(out), tracking_uri=uri))
+    assert (out / "zero_step" / "stale.txt").read_text() == "kept"
+    assert sorted(p.name for p in out.iterdir()) == ["zero_step"]  # no staging left behind
+    read_shipped(out / "zero_step")
+
+
+# --- cap-register ------------------------------------------------------------------------------
+
+
+def test_register_into_a_fresh_store_tags_and_crowns_then_the_rule_decides_again(
+    source: tuple[str, str], models: Path, tmp_path: Path
+) -> None:
+    uri = _fresh(tmp_path)
+    (first,) = register_cli.run(RegisterConfig(models=str(models), tracking_uri=uri))
+    assert (first.name, first.version) == (NAME, "1")
+    assert first.promotion.promoted and "no champion yet" in first.promotion.reason
+
+    client = MlflowClient(uri, uri)
+    original = MlflowClient(source[0], source[0]).get_model_version(NAME, "1").tags
+    mv = client.get_model_version(NAME, "1")
+    assert {k: mv.tags[k] for k in original} == original  # accuracy, test set, motion, schema
+    assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == "1"
+    assert mv.run_id == first.run_id and str(models) not in mv.source
+    assert mv.source.startswith((tmp_path / "artifacts").as_uri())  # in the artifact store
+    run = client.get_run(first.run_id)
+    assert run.info.run_name == "register-shipped-zero_step"
+    assert client.get_experiment(run.info.experiment_id).name == "captrain"
+    assert run.data.metrics[TAG_ACCURACY] == first.shipped.test_accuracy
+    assert run.data.tags["shipped.version"] == "1" and run.data.tags["shipped.run_id"] == source[1]
+    assert run.data.tags["promotion.promoted"] == "true"
+    model = CapturabilityModel.load(URI, tracking_uri=uri)
+    assert model.resolved.version == "1"
+    local = CapturabilityModel.load(models / "zero_step")
+    assert np.allclose(model.predict_proba(BATCH), local.predict_proba(BATCH))
+
+    # The same folder again: a new version with the same accuracy on the same test set, and
+    # the rule ("at least the champion's") moves the alias to it.
+    (second,) = register_cli.run(RegisterConfig(models=str(models / "zero_step"), tracking_uri=uri))
+    assert second.version == "2" and second.promotion.promoted
+    assert "at least champion v1" in second.promotion.reason
+    assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == "2"
+    # A floor above its accuracy: registered, but the champion stays.
+    (third,) = register_cli.run(
+        RegisterConfig(models=str(models), tracking_uri=uri, accuracy_floor=1.01)
+    )
+    assert third.version == "3" and not third.promotion.promoted
+    assert "below the floor" in third.promotion.reason
+    assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == "2"
+
+    # Round trip: shipping from this registry gives back the same metrics and hashes.
+    (again,) = ship_cli.run(ShipConfig(out=str(tmp_path / "again"), tracking_uri=uri))
+    assert again.metrics == pytest.approx(first.shipped.metrics)
+    assert again.dataset == first.shipped.dataset
+    assert again.registered["version"] == "2"
+
+
+def test_bad_folders_are_refused_naming_the_folder_and_the_fix(
+    models: Path, tmp_path: Path
+) -> None:
+    uri = _fresh(tmp_path)
+    bad = tmp_path / "bad"
+    shutil.copytree(models / "zero_step", bad / "one_step_foot")  # a good model, wrong folder
+    shutil.copytree(models / "zero_step", bad / "zero_step")
+    spec_file = bad / "zero_step" / "artifacts" / "classifier" / "spec.json"
+    spec = json.loads(spec_file.read_text())
+    spec_file.write_text(json.dumps(spec | {"feature_schema_version": 999}))
+
+    with pytest.raises(ShippedModelError, match="one_step_foot but holds a zero_step") as info:
+        register_cli.run(RegisterConfig(models=str(bad), tracking_uri=uri))
+    assert str(bad / "one_step_foot") in str(info.value)
+    shutil.rmtree(bad / "one_step_foot")
+    with pytest.raises(ShippedModelError, match="feature schema mismatch") as info:
+        register_cli.run(RegisterConfig(models=str(bad), tracking_uri=uri))
+    assert str(bad / "zero_step") in str(info.value) and "cap-ship" in str(info.value)
+    (tmp_path / "empty" / "zero_step").mkdir(parents=True)
+    with pytest.raises(ShippedModelError, match="not an MLflow model folder"):
+        register_cli.run(RegisterConfig(models=str(tmp_path / "empty"), tracking_uri=uri))
+    with pytest.raises(ShippedModelError, match="no such folder"):
+        register_cli.run(RegisterConfig(models=str(tmp_path / "nowhere"), tracking_uri=uri))
+    no_metrics = tmp_path / "no_metrics"
+    shutil.copytree(models / "zero_step", no_metrics / "zero_step")
+    (no_metrics / "zero_step" / "metrics.json").unlink()
+    with pytest.raises(ShippedModelError, match=r"metrics\.json is missing"):
+        register_cli.run(RegisterConfig(models=str(no_metrics), tracking_uri=uri))
+    assert not (tmp_path / "registry.db").exists()  # no store was even opened
+
+
+# --- the console form: cap-register models/ ----------------------------------------------------
+
+
+def test_positional_folder_becomes_the_models_override() -> None:
+    rewrite = register_cli.positional_to_override
+    assert rewrite(["models/"]) == ["models=models/"]
+    assert rewrite(["models/", "tracking_uri=x"]) == ["models=models/", "tracking_uri=x"]
+    assert rewrite(["models=models/"]) == ["models=models/"]
+    assert rewrite(["-cn", "register", "m/"]) == ["-cn", "register", "models=m/"]
+    assert rewrite(["--cfg", "job", "m"]) == ["--cfg", "job", "models=m"]
+    assert rewrite(["-i", "config"]) == ["-i", "config"]
+    assert rewrite(["-m", "--info", "m"]) == ["-m", "--info", "models=m"]
+    with pytest.raises(SystemExit, match="takes one folder"):
+        rewrite(["a/", "b/"])
+    odd = "/tmp/my models, v2/it's here"
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = OmegaConf.to_object(compose("register", overrides=rewrite([odd])))
+    assert isinstance(cfg, RegisterConfig) and cfg.models == odd
+
+
+def test_cap_register_main_positional_and_override_forms(
+    models: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    monkeypatch.chdir(tmp_path)  # Hydra's outputs/ go here
+    uri = _fresh(tmp_path)
+    monkeypatch.setattr("sys.argv", ["cap-register", str(models), f"tracking_uri={uri}"])
+    register_cli.main()
+    printed = capsys.readouterr().out
+    assert f"as {NAME} v1" in printed and "champion: test accuracy" in printed
+    monkeypatch.setattr("sys.argv", ["cap-register", f"models={models}", f"tracking_uri={uri}"])
+    register_cli.main()
+    assert f"as {NAME} v2" in capsys.readouterr().out
+    client = MlflowClient(uri, uri)
+    assert len(client.search_model_versions(f"name='{NAME}'")) == 2
+    monkeypatch.setattr("sys.argv", ["cap-register", str(tmp_path / "nowhere")])
+    with pytest.raises(SystemExit) as exit_info:
+        register_cli.main()
+    assert exit_info.value.code == 1
+    assert "nothing registered" in capsys.readouterr().err
