@@ -370,6 +370,16 @@ def palm_capture_rays(
     return poses[valid]
 
 
+def wall_facing_ray(direction_in_world: npt.ArrayLike) -> FloatArray:
+    """Unit normal of the vertical wall that faces back along a ray toward its origin: minus
+    the ray's horizontal direction (the palm samplers' nominal wall, before any tilt)."""
+    d = np.asarray(direction_in_world, dtype=float)
+    horizontal = np.hypot(d[0], d[1])
+    if horizontal < 1e-9:
+        raise ProblemError("direction", "a vertical ray has no wall facing back along it")
+    return np.array([-d[0] / horizontal, -d[1] / horizontal, 0.0])
+
+
 def tilted_normal(
     nominal_normal: npt.ArrayLike, max_tilt_deg: float, rng: np.random.Generator
 ) -> FloatArray:

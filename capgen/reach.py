@@ -9,28 +9,39 @@ Each quantity here is a static whole-body IK question answered by
   frame for the farthest CoM that one foot can hold;
 * free foot: on a grid of forward / lateral offsets, which ones both feet reach at once with
   the CoM within 5 cm of its nominal place between them (a stance, not a split);
-* palm: along a fan of rays from the shoulder, the nearest and farthest palm contact the arm
-  reaches with the CoM within 5 cm of its nominal place.
+* palm: for every ray of the palm fan (:class:`capgen.projection.PalmFan`) and depths on a
+  grid along it, whether the palm reaches the wall the palm sampler builds there, checked as
+  the labeler checks a touch-down before any dynamics (a static fit with the sole and the
+  palm held, within ``tol_touchdown``); per ray the longest reachable run of depths
+  ``[near, far]`` (``RobotReach.palm_rays``), the sampler's table of palm capture poses.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
-from capgen.geometry import FloatArray, rotation_from_rpy
+from capgen.geometry import FloatArray, pose_to_se3, rotation_from_rpy
 from capgen.kinodynamics.centroidal_state import CentroidalState
-from capgen.kinodynamics.contacts import ContactPhase
+from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
+from capgen.kinodynamics.optimizer import KinoDynamicOptimizer, KinoDynamicSettings
 from capgen.kinodynamics.whole_body import (
     KinematicsSettings,
     fit_initial_state,
     free_end_effector_targets,
-    kinematic_chain,
     reference_configuration_on,
+)
+from capgen.projection import (
+    PalmFan,
+    arm_model,
+    project_palms,
+    square_surface,
+    wall_facing_ray,
 )
 from capgen.robot.robot_config import RobotReach
 from capgen.robot.robot_model import RobotModel
@@ -163,72 +174,143 @@ def estimate_foot_intervals(
     return (float(min(hx)), float(max(hx))), (float(min(hy)), float(max(hy)))
 
 
-def palm_reachable(
-    robot: RobotModel, distance: float, pitch: float, yaw: float, settings: KinematicsSettings
-) -> bool:
-    """Whether the left palm reaches a wall facing the shoulder at ``distance`` [m] along the
-    ray of ``pitch`` (down positive) and ``yaw`` (outward positive) [rad], standing on the
-    left sole at the world origin."""
-    shoulder = _shoulder(robot)
-    direction = np.array(
-        [math.cos(pitch) * math.sin(yaw), math.cos(pitch) * math.cos(yaw), -math.sin(pitch)]
+#: Depth grid of the palm table along each ray from the shoulder: from this [m] ...
+PALM_DEPTH_MIN = 0.20
+#: ... to the arm's summed segment lengths in steps of this [m].
+PALM_DEPTH_STEP = 0.05
+#: Fewest contiguous reachable grid depths that make a ray's interval (one isolated depth is
+#: a knife edge of the IK, not an interval to sample from).
+PALM_MIN_RUN = 2
+
+PalmRay = tuple[float, float, float, float]
+
+
+def palm_wall_pose(shoulder: FloatArray, direction: FloatArray, depth: float) -> pin.SE3:
+    """Palm contact on the untilted wall the palm sampler builds for a ray: vertical, facing
+    back along the ray's horizontal direction, through ``shoulder + depth * direction`` [m],
+    the pose from :func:`capgen.projection.project_palms`."""
+    surface = square_surface(
+        shoulder + depth * direction, wall_facing_ray(direction), half_size_m=1.0, tag="palm"
     )
-    point = shoulder + distance * direction
-    normal = -direction  # the wall faces the robot
-    x_axis = np.array([0.0, 0.0, -1.0]) - normal * (-normal[2])  # fingers down the wall
-    if np.linalg.norm(x_axis) < 1e-6:
-        x_axis = np.array([1.0, 0.0, 0.0])
-    x_axis /= np.linalg.norm(x_axis)
-    rotation = np.column_stack([x_axis, np.cross(normal, x_axis), normal])
-    palm = pin.SE3(rotation, point)
-    stance = _left_stance(robot)
-    q_guess = reference_configuration_on(robot, stance)
-    state = CentroidalState(robot.com(q_guess), np.zeros(3), np.zeros(3))
-    fit = fit_initial_state(
-        robot, {"left_foot": stance.placement, "left_palm": palm}, {}, state, q_guess, settings
+    poses, valid = project_palms(
+        shoulder, direction[None], [surface], reach_m=np.inf, min_surface_tilt_deg=0.0
     )
-    # reached by the arm, not by leaning the whole body over
-    return fit.contact_error <= CONTACT_TOLERANCE and fit.com_error <= STANCE_COM_TOLERANCE
+    assert valid[0], "a wall through a point on the ray is hit there"
+    return pose_to_se3(poses[0])
 
 
-def _shoulder(robot: RobotModel) -> FloatArray:
-    """Shoulder of the left arm (its chain's first joint) in the reference posture with the
-    left sole at the world origin [m]."""
+def _largest_run(hits: Sequence[bool], min_run: int) -> tuple[int, int] | None:
+    """First and last index of the longest run of ``True`` (the nearest of equal ones), or
+    ``None`` when no run has ``min_run`` elements."""
+    best: tuple[int, int] | None = None
+    start = None
+    for i, hit in enumerate([*hits, False]):
+        if hit and start is None:
+            start = i
+        elif not hit and start is not None:
+            if i - start >= min_run and (best is None or i - start > best[1] - best[0] + 1):
+                best = (start, i - 1)
+            start = None
+    return best
+
+
+def palm_reach_grid(
+    robot: RobotModel,
+    palm: str,
+    depths: FloatArray,
+    settings: KinoDynamicSettings,
+    fan: PalmFan | None = None,
+    only: npt.NDArray[np.bool_] | None = None,
+) -> npt.NDArray[np.bool_]:
+    """(rays, depths) whether ``palm`` reaches the fan's wall at each depth, standing on the
+    left sole at the world origin with the CoM at its nominal place (rays in the order of
+    :meth:`PalmFan.directions`, toward the palm's side).
+
+    The check is the labeler's before any dynamics (``KinoDynamicOptimizer._swing_paths``):
+    the initial state fitted as :meth:`KinoDynamicOptimizer.initial_state` does (zero
+    momentum), then a static fit with the sole and the palm held and a weak CoM target
+    (``com_weight=1e-2``) from it; reached when its contact error is within
+    ``settings.tol_touchdown``. ``only`` (same shape) skips the cells that are ``False``.
+    """
     stance = _left_stance(robot)
-    q = reference_configuration_on(robot, stance)
-    chain_v, _ = kinematic_chain(robot, "left_palm")
-    first = min(chain_v)
-    joint = next(j for j in range(1, robot.model.njoints) if robot.model.joints[j].idx_v == first)
-    pin.forwardKinematics(robot.model, robot.data, q)
-    return np.array(robot.data.oMi[joint].translation)
+    optimizer = KinoDynamicOptimizer(robot, settings)
+    q_ref = reference_configuration_on(robot, stance)
+    state = CentroidalState(robot.com(q_ref), np.zeros(3), np.zeros(3))
+    init = optimizer.initial_state(ContactSchedule((stance,), 1.0, 0.1), state)
+    if not (
+        init.com_error <= settings.tol_initial_com
+        and init.contact_error <= settings.tol_initial_contact
+    ):
+        raise RuntimeError("the nominal standing posture is not reachable: check the config")
+    arm = arm_model(robot, palm)
+    shoulder = arm.shoulder_in_world(stance.placement, state.com)
+    directions = (fan or PalmFan()).directions(0.0, arm.side)
+    reached = np.zeros((len(directions), len(depths)), dtype=bool)
+    for k, direction in enumerate(directions):
+        for j, depth in enumerate(depths):
+            if only is not None and not only[k, j]:
+                continue
+            held = {
+                stance.end_effector: stance.placement,
+                palm: palm_wall_pose(shoulder, direction, float(depth)),
+            }
+            static = fit_initial_state(
+                robot, held, {}, state, init.q, settings.kinematics, com_weight=1e-2
+            )
+            reached[k, j] = static.contact_error <= settings.tol_touchdown
+    return reached
 
 
-def estimate_palm_interval(robot: RobotModel, settings: KinematicsSettings) -> tuple[float, float]:
-    """Nearest and farthest palm contact reached along a fan of rays (pitch 0..60 deg down,
-    yaw -30..60 deg outward) from the shoulder [m]."""
-    near, far = math.inf, 0.0
-    for pitch in np.radians([0.0, 30.0, 60.0]):
-        for yaw in np.radians([-30.0, 15.0, 60.0]):
+def estimate_palm_rays(
+    robot: RobotModel,
+    settings: KinematicsSettings,
+    fan: PalmFan | None = None,
+    depth_min: float = PALM_DEPTH_MIN,
+    depth_step: float = PALM_DEPTH_STEP,
+    min_run: int = PALM_MIN_RUN,
+) -> tuple[PalmRay, ...]:
+    """Reachable rays of the palm fan for the left arm: ``(elevation_deg, azimuth_deg,
+    near_m, far_m)``, the longest contiguous run of grid depths (``depth_min`` to the arm's
+    summed segment lengths, step ``depth_step``) reached standing on either foot.
 
-            def reachable(d: float, p: float = float(pitch), y: float = float(yaw)) -> bool:
-                return palm_reachable(robot, d, p, y, settings)
-
-            distances = [d for d in np.linspace(0.15, 0.9, 16) if reachable(float(d))]
-            if distances:
-                near = min(near, float(min(distances)))
-                far = max(far, float(max(distances)))
-    if far == 0.0:
+    Both stances are measured as the labeler sees them after mirroring to left stance: the
+    left palm (same-side motion) and the right palm with mirrored azimuths (opposite-side
+    motion); a depth counts when both reach it. A ray without ``min_run`` such depths in a
+    row is left out. About 2500 static fits (~30 s on Talos).
+    """
+    fan = fan or PalmFan()
+    reach_m = arm_model(robot, "left_palm").reach_m
+    depths = np.arange(depth_min, reach_m + 1e-9, depth_step)
+    s = KinoDynamicSettings(kinematics=settings)
+    same = palm_reach_grid(robot, "left_palm", depths, s, fan)
+    both = same & palm_reach_grid(robot, "right_palm", depths, s, fan, only=same)
+    elevation, azimuth = np.meshgrid(fan.elevation_deg, fan.azimuth_deg, indexing="ij")
+    rays = []
+    for k, row in enumerate(both):
+        run = _largest_run(list(row), min_run)
+        if run is not None:
+            rays.append(
+                (
+                    float(elevation.ravel()[k]),
+                    float(azimuth.ravel()[k]),
+                    round(float(depths[run[0]]), 3),
+                    round(float(depths[run[1]]), 3),
+                )
+            )
+    if not rays:
         raise RuntimeError("no palm contact is reachable: check the robot config")
-    return near, far
+    return tuple(rays)
 
 
 def estimate_reach(robot: RobotModel, settings: KinematicsSettings | None = None) -> ReachEstimate:
-    """Every measurement of this module for one robot (a few seconds)."""
+    """Every measurement of this module for one robot (under a minute on Talos, most of it
+    the palm table)."""
     s = settings or KinematicsSettings()
     lower, upper, height = estimate_com_box(robot, s)
     forward, lateral = estimate_foot_intervals(robot, s)
-    palm = estimate_palm_interval(robot, s)
-    return ReachEstimate(RobotReach(lower, upper, forward, lateral, palm), height)
+    rays = estimate_palm_rays(robot, s)
+    palm = (min(r[2] for r in rays), max(r[3] for r in rays))
+    return ReachEstimate(RobotReach(lower, upper, forward, lateral, palm, rays), height)
 
 
 def reach_yaml_block(reach: RobotReach) -> str:
@@ -244,7 +326,21 @@ def reach_yaml_block(reach: RobotReach) -> str:
         f"  foot_forward: {fmt(reach.foot_forward)}       # free sole offset, forward\n"
         f"  foot_lateral: {fmt(reach.foot_lateral)}       # free sole offset, to its side\n"
         f"  palm_distance: {fmt(reach.palm_distance)}      # palm contact from the shoulder\n"
+        + _palm_rays_yaml(reach.palm_rays)
     )
+
+
+def _palm_rays_yaml(rays: Sequence[PalmRay]) -> str:
+    """The ``palm_rays`` table of the ``reach:`` section, one ray a line (empty when none)."""
+    if not rays:
+        return ""
+    lines = [
+        "  # reachable palm fan, left arm, stance sole's heading frame (right arm: mirror):\n",
+        "  # [elevation_deg (up), azimuth_deg (toward the arm's side), near_m, far_m]\n",
+        "  palm_rays:\n",
+    ]
+    lines += [f"    - [{e:.1f}, {a:.1f}, {n:.3f}, {f:.3f}]\n" for e, a, n, f in rays]
+    return "".join(lines)
 
 
 def write_reach(config_path: str, reach: RobotReach) -> None:
@@ -266,4 +362,12 @@ def write_reach(config_path: str, reach: RobotReach) -> None:
     os.replace(tmp, path)
 
 
-__all__ = ["ReachEstimate", "estimate_reach", "reach_yaml_block", "write_reach"]
+__all__ = [
+    "ReachEstimate",
+    "estimate_palm_rays",
+    "estimate_reach",
+    "palm_reach_grid",
+    "palm_wall_pose",
+    "reach_yaml_block",
+    "write_reach",
+]

@@ -11,9 +11,11 @@ within ``momentum_elevation_max_deg`` of the XY plane; for one-step motions a ca
 
 - foot: a random grid placement, on a plane through it raised or lowered by a depth uniform in
   ``+-foot_depth_max_m`` and tilted within ``capture_tilt_max_deg`` (uniform in solid angle);
-- palm: a random ray of the fan, on a wall through the point at a depth uniform in
-  ``[palm_depth_min_m, reach]`` along the ray, facing the shoulder horizontally and tilted within
-  ``capture_tilt_max_deg``.
+- palm: a random ray of the robot's reachable fan (``reach.palm_rays`` of its config, measured
+  by ``cap-reach``: the fan rays the arm reaches, each with its interval of depths), on a wall
+  through the point at a depth uniform in the ray's interval, facing the shoulder horizontally
+  and tilted within ``capture_tilt_max_deg``; a config without the table falls back to the
+  whole fan and depths uniform in ``[palm_depth_min_m, summed arm segment lengths]``.
 
 Every sampler takes an explicit :class:`numpy.random.Generator`; shards get theirs from
 :func:`shard_seeds`.
@@ -21,7 +23,7 @@ Every sampler takes an explicit :class:`numpy.random.Generator`; shards get thei
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +42,7 @@ from capgen.projection import (
     project_palms,
     random_tilted_surface,
     tilted_normal,
+    wall_facing_ray,
 )
 from capgen.robot.robot_model import RobotModel
 
@@ -57,10 +60,11 @@ class SamplingConfig:
     momentum_per_mass_max_mps: float = 1.0  # [m/s] |l0| uniform in m * [0, this]
     momentum_elevation_max_deg: float = 45.0  # [deg] l0 direction from the XY plane
     foot_depth_max_m: float = 0.1  # [m] capture plane offset along world Z, uniform in +-this
-    palm_depth_min_m: float = 0.3  # [m] shortest shoulder-wall distance along the ray
+    # [m] shortest shoulder-wall distance along the ray, only without the config's palm_rays
+    palm_depth_min_m: float = 0.3
     capture_tilt_max_deg: float = 25.0  # [deg] capture surface tilt from its nominal normal
     foot_grid: FootGrid = field(default_factory=FootGrid)
-    palm_fan: PalmFan = field(default_factory=PalmFan)
+    palm_fan: PalmFan = field(default_factory=PalmFan)  # only without the config's palm_rays
 
     def __post_init__(self) -> None:
         for name in ("stance_tilt_max_deg", "momentum_elevation_max_deg", "capture_tilt_max_deg"):
@@ -172,18 +176,32 @@ def sample_palm_capture(
     com: FloatArray,
     rng: np.random.Generator,
     config: SamplingConfig,
+    palm_rays: Sequence[tuple[float, float, float, float]] = (),
 ) -> FloatArray:
-    """Capture pose (6,) of a palm: a fan ray hitting a wall at random depth and tilt."""
+    """Capture pose (6,) of a palm: a fan ray hitting a wall at random depth and tilt.
+
+    With the robot's reachable fan ``palm_rays`` (``RobotReach.palm_rays``, measured by
+    ``cap-reach`` for the left arm: ``(elevation_deg, azimuth_deg, near_m, far_m)``), the ray
+    is uniform among its rays (the azimuth mirrored for the right arm) and the depth uniform
+    in the ray's ``[near, far]``. Without a table (configs measured before it) the ray is
+    uniform on ``config.palm_fan`` and the depth on ``[palm_depth_min_m, arm.reach_m]``,
+    where most walls are out of the arm's reach (the old, unbalanced behaviour).
+    """
     shoulder = arm.shoulder_in_world(stance_pose, com)
     frame = heading_frame(stance_pose)
     yaw = float(np.arctan2(frame.rotation[1, 0], frame.rotation[0, 0]))
-    directions = config.palm_fan.directions(yaw, arm.side)
-    direction = directions[int(rng.integers(len(directions)))]
-    depth = rng.uniform(min(config.palm_depth_min_m, arm.reach_m), arm.reach_m)
-    facing = -np.array([direction[0], direction[1], 0.0]) / np.hypot(direction[0], direction[1])
+    if palm_rays:
+        elevation, azimuth, near, far = palm_rays[int(rng.integers(len(palm_rays)))]
+        ray = PalmFan(elevation_deg=(elevation,), azimuth_deg=(azimuth,))
+        direction = ray.directions(yaw, arm.side)[0]
+        depth = rng.uniform(near, far)
+    else:
+        directions = config.palm_fan.directions(yaw, arm.side)
+        direction = directions[int(rng.integers(len(directions)))]
+        depth = rng.uniform(min(config.palm_depth_min_m, arm.reach_m), arm.reach_m)
     surface = random_tilted_surface(
         shoulder + depth * direction,
-        facing,
+        wall_facing_ray(direction),
         rng,
         tag="palm",
         max_tilt_deg=config.capture_tilt_max_deg,
@@ -212,7 +230,9 @@ def _sample_problem(
     if capture_ee is not None and capture_ee.endswith("_foot"):
         capture = sample_foot_capture(robot, stance_foot, stance_pose, rng, config)
     elif capture_ee is not None:
-        capture = sample_palm_capture(arms[capture_ee], stance_pose, com, rng, config)
+        reach = robot.config.reach
+        rays = reach.palm_rays if reach is not None else ()
+        capture = sample_palm_capture(arms[capture_ee], stance_pose, com, rng, config, rays)
     return CaptureProblem(
         motion=motion,
         stance_foot=stance_foot,

@@ -9,7 +9,13 @@ from capgen.capture.problem import CaptureMotion, CaptureProblem
 from capgen.features import rotations_from_rpy
 from capgen.projection import arm_model, heading_frame
 from capgen.robot import RobotModel
-from capgen.sampling import SamplingConfig, SamplingConfigError, sample_problems, shard_seeds
+from capgen.sampling import (
+    SamplingConfig,
+    SamplingConfigError,
+    sample_palm_capture,
+    sample_problems,
+    shard_seeds,
+)
 
 N = 200
 
@@ -93,6 +99,23 @@ def test_foot_captures_on_the_free_side_within_depth_and_tilt(
     assert _tilt_deg(poses).max() <= cfg.capture_tilt_max_deg + 1e-9
 
 
+def _palm_ray(talos: RobotModel, p: CaptureProblem) -> tuple[str, np.ndarray, float, float, float]:
+    """Arm side, shoulder-palm vector (world) and its depth [m], elevation and azimuth toward
+    the arm's side [deg] in the stance sole's heading frame, of a palm capture problem."""
+    assert p.capture_pose is not None
+    same = p.motion is CaptureMotion.ONE_STEP_PALM_SAME
+    side = p.stance_foot if same else ("right" if p.stance_foot == "left" else "left")
+    arm = arm_model(talos, f"{side}_palm")
+    to_palm = np.array(p.capture_pose[:3]) - arm.shoulder_in_world(
+        p.stance_foot_pose, p.com_position
+    )
+    local = heading_frame(p.stance_foot_pose).rotation.T @ to_palm
+    depth = float(np.linalg.norm(local))
+    elevation = float(np.degrees(np.arcsin(local[2] / depth)))
+    azimuth = float(np.degrees(np.arctan2((1.0 if side == "left" else -1.0) * local[1], local[0])))
+    return side, to_palm, depth, elevation, azimuth
+
+
 @pytest.mark.parametrize(
     "motion", [CaptureMotion.ONE_STEP_PALM_SAME, CaptureMotion.ONE_STEP_PALM_OPPOSITE]
 )
@@ -100,20 +123,48 @@ def test_palm_captures_on_walls_within_reach(
     talos: RobotModel, sampled: dict[CaptureMotion, list[CaptureProblem]], motion: CaptureMotion
 ) -> None:
     cfg = SamplingConfig()
+    reach = talos.config.reach
+    assert reach is not None and reach.palm_rays
     for p in sampled[motion]:
         assert p.capture_pose is not None
-        same = motion is CaptureMotion.ONE_STEP_PALM_SAME
-        side = p.stance_foot if same else ("right" if p.stance_foot == "left" else "left")
-        arm = arm_model(talos, f"{side}_palm")
-        shoulder = arm.shoulder_in_world(p.stance_foot_pose, p.com_position)
-        to_palm = np.array(p.capture_pose[:3]) - shoulder
-        assert cfg.palm_depth_min_m - 1e-9 <= np.linalg.norm(to_palm) <= arm.reach_m + 1e-9
+        side, to_palm, depth, _, _ = _palm_ray(talos, p)
+        assert reach.palm_distance[0] - 1e-9 <= depth <= reach.palm_distance[1] + 1e-9
         R = rotations_from_rpy(np.array([p.capture_pose[3:]]))[0]
         assert R[:, 2] @ to_palm < 0.0  # the normal faces the shoulder
         assert abs(R[2, 2]) <= np.sin(np.radians(cfg.capture_tilt_max_deg)) + 1e-9  # a wall
-        frame = heading_frame(p.stance_foot_pose)
-        lateral = (frame.rotation.T @ to_palm)[1]
+        lateral = (heading_frame(p.stance_foot_pose).rotation.T @ to_palm)[1]
         assert lateral * (1.0 if side == "left" else -1.0) >= -1e-9  # on the arm's side
+
+
+def test_palm_captures_lie_on_reachable_rays_within_their_depths(talos: RobotModel) -> None:
+    reach = talos.config.reach
+    assert reach is not None and reach.palm_rays
+    table = {(e, a): (near, far) for e, a, near, far in reach.palm_rays}
+    seen = set()
+    for motion, seed in ((CaptureMotion.ONE_STEP_PALM_SAME, 1), ("one_step_palm_opposite", 2)):
+        for p in sample_problems(talos, motion, 25, np.random.default_rng(seed)):
+            _, _, depth, elevation, azimuth = _palm_ray(talos, p)
+            key = (round(elevation / 2.5) * 2.5, round(azimuth / 2.5) * 2.5)
+            assert abs(key[0] - elevation) < 1e-6 and abs(key[1] - azimuth) < 1e-6
+            assert key in table, f"ray {key} is not in the reachable fan"
+            near, far = table[key]
+            assert near - 1e-9 <= depth <= far + 1e-9
+            seen.add(key)
+    assert len(seen) > 20  # uniform over the table's 72 rays, not one of them
+
+
+def test_palm_sampler_without_a_table_draws_from_the_whole_fan(talos: RobotModel) -> None:
+    cfg = SamplingConfig()
+    arm = arm_model(talos, "left_palm")
+    rng = np.random.default_rng(3)
+    stance, com = np.zeros(6), np.array([0.0, 0.0, 0.87])
+    to_palm = np.array(
+        [sample_palm_capture(arm, stance, com, rng, cfg)[:3] for _ in range(50)]
+    ) - arm.shoulder_in_world(stance, com)
+    depths = np.linalg.norm(to_palm, axis=1)
+    assert depths.min() >= cfg.palm_depth_min_m - 1e-9 and depths.max() <= arm.reach_m + 1e-9
+    # rays above the horizontal, which the measured Talos table leaves out, are drawn too
+    assert np.degrees(np.arcsin(to_palm[:, 2] / depths)).max() > 0.0
 
 
 def test_config_checks_its_ranges() -> None:

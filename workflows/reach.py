@@ -3,7 +3,8 @@
     cap-reach robot=talos        # or: python -m workflows.reach robot=g1
 
 Writes the ``reach:`` section of ``conf/robot/<robot>.yaml`` (CoM box a sole holds, free-foot
-offsets, palm distances), keeping every other line of the file.
+offsets, palm distances and the reachable palm fan ``palm_rays``), keeping every other line of
+the file.
 """
 
 from __future__ import annotations
@@ -47,8 +48,12 @@ def run(robot_name: str, conf_dir: Path = DEFAULT_CONF_DIR) -> Path:
     robot = load_robot(load_robot_config(path))
     estimate = estimate_reach(robot)
     write_reach(str(path), estimate.reach)
+    reach = estimate.reach
     print(
-        f"{path}: {estimate.reach} (nominal CoM height {estimate.nominal_com_height:.3f} m)",
+        f"{path}: CoM box {reach.com_lower_in_foot}..{reach.com_upper_in_foot}, free foot "
+        f"forward {reach.foot_forward} lateral {reach.foot_lateral}, palm distance "
+        f"{reach.palm_distance} on {len(reach.palm_rays)} reachable fan rays "
+        f"(nominal CoM height {estimate.nominal_com_height:.3f} m)",
         file=sys.stderr,
     )
     return path

@@ -8,7 +8,7 @@ two palms) with their rectangular patches, and the limits the optimiser must res
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -90,7 +90,15 @@ class RobotReach:
             standing sole's heading frame, that a static stance reaches [m].
         foot_lateral: Interval of its lateral offset toward the free side [m].
         palm_distance: Interval of palm contact distances from the shoulder that the arm
-            reaches along a fan of rays [m].
+            reaches along a fan of rays [m] (the span of ``palm_rays`` when measured).
+        palm_rays: Reachable rays of the palm fan (:class:`capgen.projection.PalmFan`) for the
+            left arm, from its shoulder in the stance sole's heading frame (the right arm is
+            the mirror): ``(elevation_deg, azimuth_deg, near_m, far_m)`` with the elevation
+            above the horizontal, the azimuth from the heading toward the arm's side and
+            ``[near, far]`` the depths along the ray of a wall the palm reaches (statically,
+            standing on either foot). Rays without a reachable depth are left out. Empty in
+            configs written before the table existed: the palm sampler then draws from the
+            whole fan up to the arm's summed segment lengths.
     """
 
     com_lower_in_foot: tuple[float, float, float]
@@ -98,6 +106,7 @@ class RobotReach:
     foot_forward: tuple[float, float]
     foot_lateral: tuple[float, float]
     palm_distance: tuple[float, float]
+    palm_rays: tuple[tuple[float, float, float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -249,22 +258,58 @@ def _interval(value: Any, field_name: str) -> tuple[float, float]:
     return (lo, hi)
 
 
+def _palm_rays(raw: Any, field_name: str) -> tuple[tuple[float, float, float, float], ...]:
+    """The ``palm_rays`` table: a list of ``[elevation_deg, azimuth_deg, near_m, far_m]``."""
+    if raw is None:
+        return ()
+    if isinstance(raw, str | bytes | Mapping) or not isinstance(raw, Sequence):
+        raise RobotConfigError(field_name, f"expected a list of rays, got {raw!r}")
+    rays = []
+    for i, entry in enumerate(raw):
+        name = f"{field_name}[{i}]"
+        if isinstance(entry, str | bytes | Mapping) or not isinstance(entry, Sequence):
+            raise RobotConfigError(
+                name, f"expected [elevation_deg, azimuth_deg, near_m, far_m], got {entry!r}"
+            )
+        try:
+            values = tuple(float(v) for v in entry)
+        except (TypeError, ValueError) as e:
+            raise RobotConfigError(
+                name, f"expected [elevation_deg, azimuth_deg, near_m, far_m], got {entry!r}"
+            ) from e
+        if len(values) != 4 or not all(math.isfinite(v) for v in values):
+            raise RobotConfigError(
+                name,
+                f"expected 4 finite numbers [elevation_deg, azimuth_deg, near_m, far_m], "
+                f"got {entry!r}",
+            )
+        elevation, azimuth, near, far = values
+        if not -90.0 < elevation < 90.0:
+            raise RobotConfigError(name, f"elevation must be in (-90, 90) deg, got {elevation}")
+        if not 0.0 < near <= far:
+            raise RobotConfigError(name, f"expected 0 < near_m <= far_m, got {near}, {far}")
+        rays.append((elevation, azimuth, near, far))
+    return tuple(rays)
+
+
 def _reach_from_dict(raw: Any) -> RobotReach | None:
     if raw is None:
         return None
     intervals = {"foot_forward", "foot_lateral", "palm_distance"}
     boxes = {"com_lower_in_foot", "com_upper_in_foot"}
-    fields = intervals | boxes
+    required = intervals | boxes
+    fields = required | {"palm_rays"}  # palm_rays: optional, configs before it still load
     values = dict(raw)
     unknown = sorted(set(values) - fields)
     if unknown:
         raise RobotConfigError(f"reach.{unknown[0]}", f"unknown field; valid: {sorted(fields)}")
-    missing = sorted(fields - set(values))
+    missing = sorted(required - set(values))
     if missing:
         raise RobotConfigError(f"reach.{missing[0]}", "is required (run cap-reach)")
     return RobotReach(
         com_lower_in_foot=_as_triple(values["com_lower_in_foot"], "reach.com_lower_in_foot"),
         com_upper_in_foot=_as_triple(values["com_upper_in_foot"], "reach.com_upper_in_foot"),
+        palm_rays=_palm_rays(values.get("palm_rays"), "reach.palm_rays"),
         **{k: _interval(values[k], f"reach.{k}") for k in sorted(intervals)},
     )
 

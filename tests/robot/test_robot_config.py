@@ -56,3 +56,40 @@ def test_missing_frame_lists_frames(tmp_path: Path) -> None:
     raw["end_effectors"]["left_palm"]["parent"] = "no_such_link"
     with pytest.raises(FrameNotFound, match=r"no_such_link.*gripper_left_base_link"):
         RobotModel(robot_config_from_dict(raw))
+
+
+def test_shipped_talos_config_has_the_reachable_palm_fan() -> None:
+    reach = load_robot_config("talos").reach
+    assert reach is not None and reach.palm_rays
+    assert all(near <= far for _, _, near, far in reach.palm_rays)
+
+
+def test_a_reach_section_without_palm_rays_still_loads() -> None:
+    raw = copy.deepcopy(_raw("talos"))
+    del raw["reach"]["palm_rays"]
+    reach = robot_config_from_dict(raw).reach
+    assert reach is not None and reach.palm_rays == ()  # the sampler falls back to the fan
+
+
+@pytest.mark.parametrize(
+    ("entry", "message"),
+    [
+        ([-50.0, 60.0, 0.45], r"'reach.palm_rays\[1\]'.*4 finite numbers"),
+        ([-50.0, 60.0, 0.85, 0.45], r"'reach.palm_rays\[1\]'.*near_m <= far_m"),
+        ([-50.0, "sixty", 0.45, 0.85], r"'reach.palm_rays\[1\]'.*elevation_deg"),
+        ([120.0, 60.0, 0.45, 0.85], r"'reach.palm_rays\[1\]'.*elevation must be in"),
+        ("-50, 60, 0.45, 0.85", r"'reach.palm_rays\[1\]'.*expected \[elevation_deg"),
+    ],
+)
+def test_malformed_palm_ray_is_named(entry: object, message: str) -> None:
+    raw = copy.deepcopy(_raw("talos"))
+    raw["reach"]["palm_rays"] = [[-50.0, 60.0, 0.45, 0.85], entry]
+    with pytest.raises(RobotConfigError, match=message):
+        robot_config_from_dict(raw)
+
+
+def test_palm_rays_that_are_not_a_list_are_named() -> None:
+    raw = copy.deepcopy(_raw("talos"))
+    raw["reach"]["palm_rays"] = {"elevation": -50.0}
+    with pytest.raises(RobotConfigError, match=r"'reach.palm_rays'.*list of rays"):
+        robot_config_from_dict(raw)
