@@ -14,7 +14,8 @@ dropout: 0.1              # [-] between layers (paper)
 learning_rate: 5.0e-5     # [-] Adam (paper)
 batch_size: 256           # [-]
 max_epochs: 200           # [-] per member
-patience: 10              # [-] epochs without a better validation loss
+patience: 30              # [-] epochs without a better validation loss (10 stopped the 100k
+                          # zero-step run at epoch 89; 30: best epoch 112, accuracy 96.8 -> 97.1 %)
 val_fraction: 0.2         # [-] share of sample_id hashes in validation
 ensemble: 1               # [-] K networks, mean probability
 calibrate: true           # temperature scaling on the validation split

@@ -225,7 +225,7 @@ class TrainConfig:
     learning_rate: float = 5e-5
     batch_size: int = 256
     max_epochs: int = 200
-    patience: int = 10
+    patience: int = 30
     val_fraction: float = 0.2
     ensemble: int = 1
     calibrate: bool = True
