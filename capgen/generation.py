@@ -320,6 +320,8 @@ class ShardRecord:
         unlabelled: Rows with ``captured`` null.
         node_id: Ray node that computed it (``None`` if unknown).
         seconds: Wall time of the task [s] (``None`` when not computed by this run).
+        code_version: :func:`code_version` of the run that labelled it (from the file's
+            metadata), so that a dataset resumed by newer code says so.
     """
 
     index: int
@@ -331,10 +333,13 @@ class ShardRecord:
     unlabelled: int
     node_id: str | None = None
     seconds: float | None = None
+    code_version: str | None = None
 
 
 def _record_of(path: Path, index: int, node_id: str | None, seconds: float | None) -> ShardRecord:
     captured = pq.read_table(path, columns=["captured"]).column(0).to_pylist()
+    metadata = pq.read_schema(path).metadata or {}
+    labelled_by = metadata.get(shards.META_CODE_VERSION.encode())
     return ShardRecord(
         index=index,
         file=path.name,
@@ -345,6 +350,7 @@ def _record_of(path: Path, index: int, node_id: str | None, seconds: float | Non
         unlabelled=sum(1 for c in captured if c is None),
         node_id=node_id,
         seconds=seconds,
+        code_version=None if labelled_by is None else labelled_by.decode(),
     )
 
 
@@ -383,6 +389,7 @@ def run_shard(
         unlabelled=sum(1 for c in captured if c is None),
         node_id=node,
         seconds=time.perf_counter() - t0,
+        code_version=spec.code_version,
     )
 
 
@@ -529,8 +536,10 @@ def _prepare(
             old = previous.get(spec.index, {})
             plan.records[spec.index] = _record_of(path, spec.index, old.get("node_id"), None)
             plan.skipped.append(spec.index)
+    # complete already when every shard is there: a later motion of the same run that fails
+    # must not leave this one flagged unfinished
     shards.write_json_atomic(
-        _manifest(plan, code, extra, complete=False), motion_dir / shards.MANIFEST_NAME
+        _manifest(plan, code, extra, complete=True), motion_dir / shards.MANIFEST_NAME
     )
     return plan
 
@@ -664,6 +673,8 @@ def _manifest(
         "robot": s.robot.name,
         "config_hash": plan.config_hash,
         "code_version": code,
+        # every code version that labelled a shard (more than one: resumed by other code)
+        "code_versions": sorted({r.code_version for r in done if r.code_version is not None}),
         "settings": asdict(s),
         "columns": plan.columns,
         "complete": complete and len(done) == len(plan.specs),

@@ -33,6 +33,7 @@ from capgen.capture.problem import CaptureProblem
 from capgen.generation import (
     GenerationError,
     GenerationSettings,
+    Sampler,
     config_hash,
     default_featuriser,
     generate,
@@ -161,6 +162,31 @@ def test_generation_on_ray_is_deterministic_and_valid(ray_session: str, tmp_path
     manifest = read_manifest(a / "zero_step")
     assert manifest["totals"]["captured"] == motion.captured
     assert all(s["node_id"] for s in manifest["shards"])
+    # lineage: which code labelled each shard (a resumed dataset would list several)
+    assert manifest["code_versions"] == [summary.code_version]
+    assert {s["code_version"] for s in manifest["shards"]} == {summary.code_version}
+
+
+def test_a_failed_motion_leaves_a_finished_one_complete(ray_session: str, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    standin = standin_sampler()
+    generate([_settings()], out, sampler=standin, progress=False)
+    assert read_manifest(out / "zero_step")["complete"]
+    inner = standin.sample_problems
+
+    def broken_for_foot(
+        robot: RobotModel, motion: str, n: int, rng: np.random.Generator
+    ) -> list[CaptureProblem]:
+        if motion == "one_step_foot":
+            raise RuntimeError("this sampler cannot do one_step_foot")
+        return list(inner(robot, motion, n, rng))
+
+    broken = Sampler(broken_for_foot, standin.shard_seeds, standin.name)
+    foot = GenerationSettings("one_step_foot", 10, 3, TALOS, shard_size=5)
+    with pytest.raises(Exception, match="cannot do one_step_foot"):
+        generate([_settings(), foot], out, sampler=broken, progress=False)
+    manifest = read_manifest(out / "zero_step")
+    assert manifest["complete"] and manifest["totals"]["rows"] == 20
 
 
 @pytest.mark.slow

@@ -137,6 +137,14 @@ def run(
     if not problems:
         n = len(motion_dirs(out))
         print(f"OK {out}: {n} motion folder{'s' if n != 1 else ''}, every shard valid", file=log)
+    for folder in motion_dirs(out):
+        # not an error (labels may agree), but a dataset resumed by other code says so
+        try:
+            versions = read_manifest(folder).get("code_versions", [])
+        except ShardError:
+            continue  # reported above
+        if len(versions) > 1:
+            print(f"NOTE {folder}: shards labelled by code versions {versions}", file=log)
     return problems
 
 
