@@ -1,0 +1,97 @@
+"""The models shipped in ``models/<motion>/``: what a fresh checkout gets without training.
+
+Each shipped folder must load with a plain MLflow client in a fresh process (no ``captrain``
+imported first) and predict probabilities for its own input example, carry the metrics it was
+shipped with, match the feature schema of :mod:`capgen.features`, and make physical sense:
+a robot standing still is capturable, a push far past the capture point is not, and a
+mirrored problem gets the same probability.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from capgen.capture.problem import CaptureProblem
+from capgen.features import problem_features
+from captrain.inference import CapturabilityModel
+from captrain.shipped import read_shipped
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+SHIPPED = sorted(p.parent for p in MODELS.glob("*/MLmodel"))
+TALOS_MASS = 90.27  # [kg]; the shipped models are Talos models
+
+pytestmark = pytest.mark.skipif(not SHIPPED, reason="no model shipped in models/ yet")
+
+_PLAIN_LOAD = """
+import json, sys
+import mlflow.pyfunc
+import pandas as pd
+
+folder = sys.argv[1]
+model = mlflow.pyfunc.load_model(folder)
+example = json.load(open(f"{folder}/input_example.json"))
+frame = pd.DataFrame(example["data"], columns=example["columns"])
+print(json.dumps([float(p) for p in model.predict(frame)]))
+"""
+
+
+@pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_shipped_model_loads_with_plain_mlflow(folder: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-c", _PLAIN_LOAD, str(folder)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    probabilities = json.loads(done.stdout.strip().splitlines()[-1])
+    assert len(probabilities) >= 2
+    assert all(0.0 <= p <= 1.0 for p in probabilities)
+
+
+@pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_shipped_model_carries_its_metrics_and_schema(folder: Path) -> None:
+    model = CapturabilityModel.load(str(folder))  # checks the feature schema
+    assert model.motion == folder.name
+    shipped = read_shipped(folder)
+    metrics = json.loads((folder / "metrics.json").read_text())["metrics"]
+    assert 0.9 <= metrics["test_accuracy"] <= 1.0
+    assert metrics["test_n"] >= 5000  # the separately seeded paper-scale test set
+    assert shipped is not None
+
+
+def _zero_step(push_kgmps: list[float], stance: str = "left") -> CaptureProblem:
+    y = 0.085 if stance == "left" else -0.085
+    return CaptureProblem.from_dict(
+        {
+            "motion": "zero_step",
+            "stance_foot": stance,
+            "stance_foot_pose": [0.0, y, 0.0, 0.0, 0.0, 0.0],
+            "com_position": [0.0, y, 0.86],
+            "linear_momentum": push_kgmps,
+        }
+    )
+
+
+@pytest.mark.skipif(not (MODELS / "zero_step" / "MLmodel").is_file(), reason="not shipped")
+def test_shipped_zero_step_model_knows_standing_from_falling() -> None:
+    model = CapturabilityModel.load(str(MODELS / "zero_step"))
+    m = TALOS_MASS
+    standing = _zero_step([0.0, 0.0, 0.0])
+    small = _zero_step([0.1 * m, 0.0, 0.0])
+    far_side = _zero_step([0.0, 1.0 * m, 0.0])  # LIP capture point ~0.3 m beside the sole
+    far_back = _zero_step([-1.0 * m, 0.0, 0.0])
+    p = model.predict_proba(problem_features([standing, small, far_side, far_back]))
+    assert p[0] > 0.9 and p[1] > 0.9
+    assert p[2] < 0.1 and p[3] < 0.1
+    # the mirror image, standing on the right foot and pushed to the right, is the same problem
+    mirrored = _zero_step([0.0, -1.0 * m, 0.0], stance="right")
+    pm = model.predict_proba(problem_features([far_side, mirrored]))
+    assert np.isclose(pm[0], pm[1], atol=1e-9)
