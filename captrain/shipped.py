@@ -17,7 +17,7 @@ model. A folder holds:
 - ``registered.json``: where it was copied from (registered name, version, aliases, version
   tags, run id, source, tracking URI without credentials).
 
-A folder is replaced atomically: the new copy is completed and checked in a hidden staging
+A folder is replaced safely: the new copy is completed and checked in a hidden staging
 folder beside it, then renamed over the old one (which is kept until then).
 """
 
@@ -156,7 +156,8 @@ def write_metadata(folder: Path, mv: ModelVersion, run: Run, tracking_uri: str) 
     dataset = {k: run.data.tags[k] for k in DATASET_HASH_TAGS if k in run.data.tags}
     if TAG_TEST_SHA not in dataset and TAG_TEST_SHA in tags:
         dataset[TAG_TEST_SHA] = tags[TAG_TEST_SHA]
-    params = dict(sorted(run.data.params.items()))
+    # a tracking URI may carry user:password@; the shipped files go into git
+    params = {k: redact_uri(v) if "://" in v else v for k, v in sorted(run.data.params.items())}
     _write_json(
         folder / METRICS_FILE, {"run_id": run.info.run_id, "metrics": metrics, "dataset": dataset}
     )
@@ -254,16 +255,26 @@ def shipped_folders(path: Path) -> list[Path]:
 
 def replace_folder(new: Path, target: Path) -> None:
     """Rename the complete folder ``new`` to ``target`` (same filesystem). An old ``target``
-    is moved aside first and deleted only once ``new`` is in place (restored on failure)."""
+    is moved aside first and deleted only once ``new`` is in place (restored on failure), so
+    the old copy is kept until the new one is complete; between the two renames ``target`` is
+    briefly absent (a loader then falls back or fails; it never reads a half-written copy)."""
     old = None
     if target.exists():
         old = target.with_name(f".old-{target.name}-{uuid.uuid4().hex[:8]}")
         target.rename(old)
     try:
         new.rename(target)
-    except BaseException:
+    except BaseException as error:
         if old is not None:
-            old.rename(target)
+            try:
+                old.rename(target)
+            except OSError as restore:
+                raise ShippedModelError(
+                    str(target),
+                    f"could not put the new copy in place ({error}) nor the old one back "
+                    f"({restore})",
+                    f"the previous copy is in {old}; rename it to {target.name}",
+                ) from error
         raise
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)

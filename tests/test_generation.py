@@ -8,6 +8,7 @@ problems come from the stand-in sampler of ``ray_fixtures``.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -457,3 +458,10 @@ def test_default_sampler_all_motions(ray_session: str, tmp_path: Path) -> None:
         assert np.isfinite(
             pq.read_table(m.motion_dir / "part-00000.parquet")["solve_ms"].to_numpy()
         ).all()
+
+
+def test_validate_reports_a_missing_folder_without_crashing(tmp_path: Path) -> None:
+    missing = tmp_path / "nowhere"
+    log = io.StringIO()
+    problems = validate_cli.run(ValidateConfig(out=str(missing)), stream=log)
+    assert problems and "not a folder" in log.getvalue()

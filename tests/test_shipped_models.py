@@ -60,11 +60,13 @@ def test_shipped_model_loads_with_plain_mlflow(folder: Path) -> None:
 def test_shipped_model_carries_its_metrics_and_schema(folder: Path) -> None:
     model = CapturabilityModel.load(str(folder))  # checks the feature schema
     assert model.motion == folder.name
-    shipped = read_shipped(folder)
+    shipped = read_shipped(folder)  # raises on a folder cap-register would refuse
+    assert shipped.motion == folder.name
     metrics = json.loads((folder / "metrics.json").read_text())["metrics"]
     assert 0.9 <= metrics["test_accuracy"] <= 1.0
     assert metrics["test_n"] >= 5000  # the separately seeded paper-scale test set
-    assert shipped is not None
+    uris = [v for v in shipped.params.values() if "://" in v]
+    assert all("@" not in v for v in uris)  # no user:password@ in files that go into git
 
 
 def _zero_step(push_kgmps: list[float], stance: str = "left") -> CaptureProblem:

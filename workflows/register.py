@@ -148,7 +148,7 @@ def positional_to_override(argv: Sequence[str]) -> list[str]:
             skip = True
         elif arg in _INFO_OPTIONS:
             skip = i + 1 < len(argv) and argv[i + 1] in _INFO_CHOICES
-        elif not arg.startswith("-") and "=" not in arg:
+        elif not arg.startswith(("-", "~", "+")) and "=" not in arg:
             positional += 1
             if positional > 1:
                 raise SystemExit(

@@ -45,6 +45,10 @@ def run(cfg: ShipConfig) -> list[ShippedModel]:
     return [ship_version(client, uri, registered_name(m), versions[m], out / m) for m in motions]
 
 
+#: MLflow error codes that mean "no such model, version or alias".
+_NOT_FOUND = frozenset({"RESOURCE_DOES_NOT_EXIST", "INVALID_PARAMETER_VALUE", "NOT_FOUND"})
+
+
 def _version(client: MlflowClient, uri: str, name: str, cfg: ShipConfig) -> str:
     where = redact_uri(uri)
     try:
@@ -52,6 +56,8 @@ def _version(client: MlflowClient, uri: str, name: str, cfg: ShipConfig) -> str:
             return str(client.get_model_version(name, str(cfg.version)).version)
         return str(client.get_model_version_by_alias(name, cfg.alias).version)
     except MlflowException as e:
+        if e.error_code not in _NOT_FOUND:
+            raise  # a refused connection or a 403 is not a missing model
         what = f"version {cfg.version}" if cfg.version is not None else f"alias @{cfg.alias}"
         raise ModelNotFoundError(
             f"{name} has no {what} in {where}; train it (cap-train), register it "
@@ -62,8 +68,9 @@ def _version(client: MlflowClient, uri: str, name: str, cfg: ShipConfig) -> str:
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="ship")
 def main(dict_cfg: DictConfig) -> None:
     """Hydra entry point: config -> :class:`ShipConfig` -> :func:`run`; a version that is not
-    there (or a copy that fails its checks) exits with status 1, the error on stderr, and
-    leaves the shipped folders as they were."""
+    there exits with status 1 before anything is written; a copy that fails its checks
+    exits the same way and leaves its folder as it was (with ``motion=all`` the motions
+    before it are already replaced: the guarantee holds folder by folder)."""
     cfg = OmegaConf.to_object(dict_cfg)
     assert isinstance(cfg, ShipConfig)
     cwd = Path(get_original_cwd())

@@ -137,7 +137,7 @@ def run(
     if not problems:
         n = len(motion_dirs(out))
         print(f"OK {out}: {n} motion folder{'s' if n != 1 else ''}, every shard valid", file=log)
-    for folder in motion_dirs(out):
+    for folder in motion_dirs(out) if out.is_dir() else []:
         # not an error (labels may agree), but a dataset resumed by other code says so
         try:
             versions = read_manifest(folder).get("code_versions", [])

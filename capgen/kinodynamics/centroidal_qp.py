@@ -122,6 +122,8 @@ class QPWorkspace:
             (piqp.KKTSolver.sparse_multistage, 200),
         ):
             x, status = self._piqp_once(H, g, A, qp.b, C, lower, upper, kkt, max_iter)
+            if status == "solved" and not np.all(np.isfinite(x)):
+                status = "non_finite"  # try the next KKT solver before ProxSuite
             if status == "solved":
                 z = np.empty_like(x)
                 z[order] = x
