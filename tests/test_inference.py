@@ -15,16 +15,15 @@ import mlflow.pyfunc
 import numpy as np
 import pandas as pd
 import pytest
+from model_fixtures import train_small_champion
 
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from captrain.errors import FeatureSchemaError, ModelNotFoundError
 from captrain.inference import CapturabilityModel
 from captrain.model import CapturabilityClassifier, save_classifier
-from captrain.synthetic import write_synthetic_dataset
 from workflows import ship as ship_cli
-from workflows import train as train_cli
-from workflows.config import MlflowConfig, ShipConfig, TrainConfig
+from workflows.config import ShipConfig
 
 URI = "models:/capturability-zero_step@champion"
 
@@ -33,21 +32,7 @@ URI = "models:/capturability-zero_step@champion"
 def store(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
     """A tracking URI holding ``capturability-zero_step`` v1 as champion, and a batch."""
     root = tmp_path_factory.mktemp("inference")
-    write_synthetic_dataset(root / "train", samples=300, seed=3, shard_size=150)
-    write_synthetic_dataset(root / "test", samples=100, seed=4, shard_size=100)
-    uri = f"sqlite:///{root / 'mlflow.db'}"
-    cfg = TrainConfig(
-        data=str(root / "train"),
-        test_data=str(root / "test"),
-        hidden=[16, 16],
-        learning_rate=3e-3,
-        batch_size=64,
-        max_epochs=15,
-        accuracy_floor=0.0,
-        mlflow=MlflowConfig(tracking_uri=uri, experiment="captrain"),
-    )
-    (outcome,) = train_cli.run(cfg)
-    assert outcome.promotion is not None and outcome.promotion.promoted
+    uri, _ = train_small_champion(root, seed=3)
     return uri, root
 
 

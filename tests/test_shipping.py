@@ -19,17 +19,16 @@ import pytest
 import yaml
 from hydra import compose, initialize_config_dir
 from mlflow import MlflowClient
+from model_fixtures import train_small_champion
 from omegaconf import OmegaConf
 
 from captrain.errors import ModelNotFoundError, ShippedModelError
 from captrain.inference import CapturabilityModel
 from captrain.registry import CHAMPION, TAG_ACCURACY, TAG_TEST_SHA, registered_name
 from captrain.shipped import METADATA_FILES, read_shipped
-from captrain.synthetic import write_synthetic_dataset
 from workflows import register as register_cli
 from workflows import ship as ship_cli
-from workflows import train as train_cli
-from workflows.config import CONF_DIR, MlflowConfig, RegisterConfig, ShipConfig, TrainConfig
+from workflows.config import CONF_DIR, RegisterConfig, ShipConfig
 
 NAME = registered_name("zero_step")
 URI = f"models:/{NAME}@{CHAMPION}"
@@ -44,22 +43,7 @@ BATCH = np.array(
 @pytest.fixture(scope="module")
 def source(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, str]:
     """A tracking URI holding ``capturability-zero_step`` v1 as champion, and its run id."""
-    root = tmp_path_factory.mktemp("ship-source")
-    write_synthetic_dataset(root / "train", samples=300, seed=5, shard_size=150)
-    write_synthetic_dataset(root / "test", samples=100, seed=6, shard_size=100)
-    uri = f"sqlite:///{root / 'mlflow.db'}"
-    cfg = TrainConfig(
-        data=str(root / "train"),
-        test_data=str(root / "test"),
-        hidden=[16, 16],
-        learning_rate=3e-3,
-        batch_size=64,
-        max_epochs=15,
-        accuracy_floor=0.0,
-        mlflow=MlflowConfig(tracking_uri=uri, experiment="captrain"),
-    )
-    (outcome,) = train_cli.run(cfg)
-    assert outcome.promotion is not None and outcome.promotion.promoted
+    uri, outcome = train_small_champion(tmp_path_factory.mktemp("ship-source"), seed=5)
     assert outcome.result.test.accuracy >= 0.9  # above cap-register's default floor
     return uri, outcome.run_id
 
