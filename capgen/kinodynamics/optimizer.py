@@ -86,6 +86,11 @@ class KinoDynamicSettings:
             torque limits linearised about the last whole-body motion.
         torque_row_threshold: Joints whose torque exceeds this fraction of the limit get a
             row (the others are far from binding) [-].
+        torque_row_margin: The rows hold the linearised torque within this fraction of the
+            limit [-]. The rows are linearised about the previous whole-body motion and the
+            check runs on the next one, which moves the torque by a few per cent: with rows at
+            100 % of the limit, motions the QP had pressed against it failed the check at
+            1.00-1.02 of the limit (3 in 40 palm problems). The check itself stays at 100 %.
         early_exit: Stop after the first dynamics pass when it cannot come to rest: later
             passes only change its cost (tracking), never its constraints.
     """
@@ -109,6 +114,7 @@ class KinoDynamicSettings:
     tol_base_wrench: float = 0.1
     torque_constraints: bool = True
     torque_row_threshold: float = 0.8
+    torque_row_margin: float = 0.95
     early_exit: bool = True
 
 
@@ -304,7 +310,12 @@ class KinoDynamicOptimizer:
             reference = CentroidalReference(kin.com, kin.angular_momentum)
             if s.torque_constraints:
                 torque_rows = _torque_rows(
-                    robot, schedule, kin, dyn.trajectory, s.torque_row_threshold
+                    robot,
+                    schedule,
+                    kin,
+                    dyn.trajectory,
+                    s.torque_row_threshold,
+                    s.torque_row_margin,
                 )
             if iteration >= s.min_iterations and (
                 self._consensus(run.residuals)
@@ -401,9 +412,10 @@ def _torque_rows(
     kin: WholeBodyTrajectory,
     dyn: CentroidalTrajectory,
     threshold: float,
+    margin: float = 1.0,
 ) -> list[TorqueRows]:
     """Linearised torque limits (the paper's) of the joints whose torque along the current
-    motion exceeds ``threshold`` of its limit, knot by knot."""
+    motion exceeds ``threshold`` of its limit, knot by knot, held within ``margin`` of it."""
     rows = []
     for m in torque_maps(robot, schedule, kin):
         ratio = np.abs(m.bias - m.G @ m.forces(dyn)) / robot.tau_max
@@ -411,7 +423,11 @@ def _torque_rows(
         if selected.size:
             rows.append(
                 TorqueRows(
-                    m.knot, m.blocks, m.G[selected], m.bias[selected], robot.tau_max[selected]
+                    m.knot,
+                    m.blocks,
+                    m.G[selected],
+                    m.bias[selected],
+                    margin * robot.tau_max[selected],
                 )
             )
     return rows

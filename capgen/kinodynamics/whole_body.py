@@ -53,7 +53,17 @@ class KinematicsSettings:
             same effect whatever the knot spacing.
         contact_gain: Fraction of a contact's drift corrected per knot [-].
         posture_gain: Return rate toward the reference posture while tracking [1/s].
-        knot_iterations: Gauss-Newton re-linearisations of each knot's velocity QP.
+        knot_iterations: Gauss-Newton re-linearisations of each knot's velocity QP at most.
+        knot_step_tolerance: They stop once no joint's correction moves it more than this
+            over the knot [rad, m]. Two fixed passes left a swinging arm's held contacts
+            drifting 5-10 mm (tolerance 5) and its palm 1.5-4 cm off the wall at touch-down;
+            four bring both under 2 mm.
+        touchdown_hard_palms: At the touch-down knot a swinging palm's pose is a hard row (as
+            a held contact is), not a weighted term: weighted against the momentum and CoM
+            tracking, palms stopped 1.3-1.7 cm short of the wall (tolerance 1 cm) in motions
+            whose dynamics the palm had made feasible. Feet reach their pose within tolerance
+            with the weighted term, and a hard row there turned 2 of 100 foot captures into
+            torque spikes at touch-down, so feet keep it.
     """
 
     ik_max_iterations: int = 40
@@ -71,7 +81,9 @@ class KinematicsSettings:
     w_acceleration: float = 1e-3
     contact_gain: float = 1.0
     posture_gain: float = 1.0
-    knot_iterations: int = 2
+    knot_iterations: int = 4
+    knot_step_tolerance: float = 1e-5
+    touchdown_hard_palms: bool = True
 
 
 @dataclass(frozen=True)
@@ -346,7 +358,9 @@ def track_centroidal(
     solves a QP that holds every contact active at both knots (hard rows), brings the swing
     end-effector to its path, tracks the CoM ``r_{i+1}`` and the momenta ``(l, k)_{i+1}`` of
     ``target`` and keeps every joint inside its limits (box rows). The QP is re-linearised at
-    the predicted ``q_{i+1}`` (Gauss-Newton at position level) ``knot_iterations`` times.
+    the predicted ``q_{i+1}`` (Gauss-Newton at position level) up to ``knot_iterations``
+    times, until the correction is below ``knot_step_tolerance``; a swinging palm's touch-down
+    pose is a hard row at its touch-down knot (``touchdown_hard_palms``).
     """
     model, data = robot.model, robot.data
     qp = _VelocityQP(robot.nv)  # fresh per motion: labels never depend on the previous one
@@ -389,6 +403,8 @@ def track_centroidal(
             if dv is None:
                 return _failed(schedule, qs, vs, i)
             v = v + dv
+            if float(np.max(np.abs(dv))) * dt <= settings.knot_step_tolerance:
+                break
         q_next = pin.integrate(model, qs[i], v * dt)
         vs[i + 1], qs[i + 1] = v, q_next
         pin.framesForwardKinematics(model, data, q_next)
@@ -449,8 +465,14 @@ def _knot_correction(
         fid = robot.end_effectors[name].frame_id
         J = _local_jacobian(model, data, fid)
         err = _frame_error(model, data, fid, path.at(t_next))
-        H += settings.w_swing * J.T @ J
-        g -= settings.w_swing * J.T @ (err / dt)
+        touchdown = abs(t_next - path.t_end) < 1e-9
+        if touchdown and settings.touchdown_hard_palms and name.endswith("palm"):
+            # touch-down: the contact is made here, as a held contact is kept (hard rows)
+            A_rows.append(J)
+            b_rows.append(err / dt)
+        else:
+            H += settings.w_swing * J.T @ J
+            g -= settings.w_swing * J.T @ (err / dt)
         # chain joints along their joint-space path: v + dv = (q_path - q_now) / dt
         if path.chain_v:
             iv, iq = list(path.chain_v), list(path.chain_q)

@@ -10,6 +10,7 @@ import pytest
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings, capture_schedule
 from capgen.capture.problem import CaptureProblem
 from capgen.kinodynamics import CentroidalSettings, CentroidalState, QPWorkspace, solve_centroidal
+from capgen.projection import PalmFan, arm_model, palm_capture_rays, square_surface
 
 FOOT = [0.0, 0.085, 0.0, 0.0, 0.0, 0.0]
 COM = [0.0, 0.085, 0.86]
@@ -147,3 +148,49 @@ def test_push_toward_a_wall_is_stopped_by_a_palm_contact_in_the_dynamics(
     assert not without.at_rest
     palm_force = with_palm.trajectory.forces[:, 1].sum(axis=1)  # (N+1, 3)
     assert palm_force[:, 1].min() < -50.0  # the wall pushes back along -y [N]
+
+
+def _palm_on_a_wall_beside(
+    labeler: CaptureLabeler, push_mps: float, wall_m: float, elevation_deg: float
+) -> dict:
+    """Left-stance palm problem: a wall ``wall_m`` beside the left shoulder (normal -y), the
+    palm where the ray of ``elevation_deg`` (lateral, from the shoulder) meets it."""
+    robot = labeler.robot
+    foot, com = np.array(FOOT), np.array(COM)
+    shoulder = arm_model(robot, "left_palm").shoulder_in_world(foot, com)
+    wall = square_surface(
+        shoulder + np.array([0.0, wall_m, 0.0]), [0.0, -1.0, 0.0], half_size_m=1.5, tag="palm"
+    )
+    fan = PalmFan(elevation_deg=(elevation_deg,), azimuth_deg=(90.0,))
+    poses = palm_capture_rays(
+        foot, shoulder, "left", [wall], reach_m=0.85, fan=fan, min_surface_tilt_deg=0.0
+    )
+    assert len(poses) == 1
+    return {
+        "motion": "one_step_palm_same",
+        "stance_foot": "left",
+        "stance_foot_pose": FOOT,
+        "com_position": COM,
+        "linear_momentum": [0.0, push_mps * robot.mass, 0.0],
+        "capture_pose": [float(x) for x in poses[0]],
+    }
+
+
+@pytest.mark.parametrize(
+    ("push_mps", "wall_m", "elevation_deg"), [(0.0, 0.2, -70.0), (0.1, 0.25, -65.0)]
+)
+def test_a_robot_that_stands_can_also_touch_a_wall_beside_it(
+    labeler: CaptureLabeler, push_mps: float, wall_m: float, elevation_deg: float
+) -> None:
+    """Touching a reachable wall must not make a robot that can stand fall: the palm capture
+    is found, the palm is on the wall at touch-down and every joint is within its limit
+    (these failed on the wrist torque and a palm 1.5 cm short of the wall before the
+    torque-row margin, the palm touch-down row and the palm force cost)."""
+    problem = _palm_on_a_wall_beside(labeler, push_mps, wall_m, elevation_deg)
+    zero = labeler.label({**problem, "motion": "zero_step", "capture_pose": None})
+    palm = labeler.label(problem)
+    assert zero.captured is True
+    assert palm.captured is True and palm.touchdown_s in (0.2, 0.4, 0.6)
+    assert palm.residuals["touchdown_error"] <= 2e-3
+    assert palm.residuals["contact_error"] <= 2e-3
+    assert palm.residuals["torque_ratio"] <= 1.0
