@@ -41,8 +41,9 @@ class CentroidalSolution:
         terminal_slack: Largest terminal slack, mass-normalised (m/s, m^2/s, m/s^2, m^2/s^2).
         angular_momentum_excess: Largest excess of ``|k|`` over its bound / m [m^2/s].
         com_box_excess: Largest excess of the CoM over its box above the soles [m].
-        torque_excess: Largest excess of a linearised joint torque over its limit, as a
-            fraction of the limit (0 without torque rows).
+        torque_excess: Largest excess of a linearised joint torque over its row's bound
+            (``TorqueRows.tau_max``: the optimiser's ``torque_row_margin`` of the limit), as a
+            fraction of that bound (0 without torque rows).
         torque_residual: Largest error of the exact bilinear angular-momentum dynamics
             ``|k_{i+1} - k_i - dt sum (p - r_i) x f|`` / (m dt) [m^2/s^2].
         qp_primal_residual: Largest QP constraint violation recomputed here (mass-normalised).

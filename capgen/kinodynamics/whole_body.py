@@ -54,13 +54,14 @@ class KinematicsSettings:
         contact_gain: Fraction of a contact's drift corrected per knot [-].
         posture_gain: Return rate toward the reference posture while tracking [1/s].
         knot_iterations: Gauss-Newton re-linearisations of each knot's velocity QP at most.
-        knot_step_tolerance: They stop once no joint's correction moves it more than this
-            over the knot [rad, m]. Two fixed passes left a swinging arm's held contacts
-            drifting 5-10 mm (tolerance 5) and its palm 1.5-4 cm off the wall at touch-down;
-            four bring both under 2 mm.
+        knot_step_tolerance: They stop earlier once no velocity component's correction
+            moves its coordinate more than this over the knot [rad, m]. The iteration is
+            damped (acceleration regularisation) and converges linearly: in palm motions most
+            knots use all four. Two fixed passes left a swinging arm's held contacts drifting
+            5-10 mm (tolerance 5 mm); four bring them under 1 mm.
         touchdown_hard_palms: At the touch-down knot a swinging palm's pose is a hard row (as
             a held contact is), not a weighted term: weighted against the momentum and CoM
-            tracking, palms stopped 1.3-1.7 cm short of the wall (tolerance 1 cm) in motions
+            tracking, palms stopped 1.3-1.8 cm short of the wall (tolerance 1 cm) in motions
             whose dynamics the palm had made feasible. Feet reach their pose within tolerance
             with the weighted term, and a hard row there turned 2 of 100 foot captures into
             torque spikes at touch-down, so feet keep it.
