@@ -97,6 +97,15 @@ class ContactSchedule:
         for c in self.contacts:
             if not all(math.isfinite(v) for v in c.pose):
                 raise ProblemError(f"contacts.{c.end_effector}.pose", "must be finite")
+            # contacts are made and broken on knots: the kinematics places a touch-down on its
+            # knot (hard row, touch-down error), so one between knots would go unchecked
+            for name, t in (("t_start", c.t_start), ("t_end", c.t_end)):
+                k = t / self.dt
+                if math.isfinite(t) and abs(k - round(k)) > 1e-6:
+                    raise ProblemError(
+                        f"contacts.{c.end_effector}.{name}",
+                        f"{t} s is not on a knot: use a multiple of dt = {self.dt} s",
+                    )
         for i in range(self.n_intervals + 1):
             if not self.active_contacts(i):
                 raise ProblemError("contacts", f"no contact is active at knot {i}: {names}")

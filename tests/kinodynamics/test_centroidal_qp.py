@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from capgen.errors import ProblemError
 from capgen.geometry import rotation_from_rpy
 from capgen.kinodynamics.centroidal_problem import (
     GRAVITY,
@@ -26,6 +27,15 @@ COM_HIGH = np.array([0.3, 0.3, 1.0])
 
 def _one_foot(pose: tuple[float, ...] = (0, 0, 0, 0, 0, 0)) -> ContactSchedule:
     return ContactSchedule((ContactPhase("left_foot", pose, 0.0, math.inf, 0.1, 0.065),), 1.5, 0.1)
+
+
+def test_a_contact_made_between_knots_is_an_error_naming_it() -> None:
+    stance = ContactPhase("left_foot", (0, 0, 0, 0, 0, 0), 0.0, math.inf, 0.1, 0.065)
+    step = ContactPhase("right_foot", (0, -0.2, 0, 0, 0, 0), 0.25, math.inf, 0.1, 0.065)
+    with pytest.raises(ProblemError, match=r"contacts\.right_foot\.t_start.*multiple of dt"):
+        ContactSchedule((stance, step), 1.5, 0.1)
+    on_knot = ContactPhase("right_foot", (0, -0.2, 0, 0, 0, 0), 0.6, math.inf, 0.1, 0.065)
+    assert ContactSchedule((stance, on_knot), 1.6, 0.1).n_intervals == 16
 
 
 def _solve(schedule: ContactSchedule, com: list[float], lin: list[float], backend: str = "piqp"):
