@@ -1,9 +1,9 @@
-# Parameters of MLflow run 9bad25f86cc544c989e46cfc01cc070a, nested at the dots and typed
+# Parameters of MLflow run 5845267b5b0f486cb9070a230f91dd5c, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 batch_size: 256
 calibrate: true
-data: /work/data/capture-v1/train
+data: /work/data/capture-v2/train
 dropout: 0.1
 ensemble: 1
 hidden:
@@ -15,12 +15,12 @@ max_epochs: 200
 mlflow:
   experiment: captrain
   run_name: null
-  tracking_uri: sqlite:////work/data/capture-v1/mlflow.db
+  tracking_uri: sqlite:////work/data/capture-v2/mlflow.db
 motion: zero_step
 num_threads: 1
 patience: 30
 register: true
 seed: 0
-test_data: /work/data/capture-v1/test
+test_data: /work/data/capture-v2/test
 threshold: 0.5
 val_fraction: 0.2
