@@ -175,12 +175,14 @@ def _cfg(datasets: tuple[Path, Path], uri: str, **overrides: object) -> TrainCon
 
 
 def test_tracked_run_registers_champion_and_worse_model_does_not_take_it(
-    datasets: tuple[Path, Path], tmp_path: Path
+    datasets: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     threads = torch.get_num_threads()
     (first,) = train_cli.run(_cfg(datasets, uri, num_threads=max(1, threads - 1) or 1))
     assert mlflow.active_run() is None and torch.get_num_threads() == threads
+    # long trainings show progress on the console, not only in MLflow
+    assert "zero_step member 0 epoch 1: train loss" in capsys.readouterr().err
 
     client = MlflowClient(uri, uri)
     run = client.get_run(first.run_id)

@@ -20,6 +20,7 @@ into ``models/<motion>/``.
 from __future__ import annotations
 
 import json
+import sys
 import tempfile
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -154,7 +155,7 @@ def _train_motion(
             "test_rows_dropped_null": test.dropped_null,
         }
     )
-    result = train(settings, data, test, on_epoch=_epoch_logger(settings.ensemble))
+    result = train(settings, data, test, on_epoch=_epoch_logger(settings.ensemble, data.motion))
     mlflow.log_metrics(
         result.test.as_metrics()
         | {
@@ -201,9 +202,23 @@ def _train_motion(
     return MotionOutcome(data.motion, "", result, model, promotion)
 
 
-def _epoch_logger(ensemble: int) -> Any:
+#: Epochs between two progress lines on stderr (every epoch still goes to MLflow).
+PROGRESS_EVERY = 10
+
+
+def _epoch_logger(ensemble: int, motion: str) -> Any:
+    """Per-epoch MLflow metrics, and a progress line on stderr every ``PROGRESS_EVERY``
+    epochs so that a long training shows it is alive."""
+
     def log(e: EpochLog) -> None:
         suffix = f".m{e.member}" if ensemble > 1 else ""
+        if e.epoch == 1 or e.epoch % PROGRESS_EVERY == 0:
+            print(
+                f"{motion} member {e.member} epoch {e.epoch}: train loss {e.train_loss:.4f},"
+                f" val loss {e.val_loss:.4f}, val accuracy {e.val_accuracy:.4f}",
+                file=sys.stderr,
+                flush=True,
+            )
         mlflow.log_metrics(
             {
                 f"train_loss{suffix}": e.train_loss,
