@@ -4,7 +4,8 @@ Given a contact schedule and an initial state, it alternates the centroidal SQP 
 kinematic CoM and angular momentum after the first pass) and the whole-body tracking (following
 the dynamic CoM and momenta) until both agree, then checks every claim before calling the
 motion feasible: the QPs solved and the SQP converged, the motion ends at rest, contacts held,
-the swing end-effector reached its pose, joint limits and torques respected, consensus reached.
+the swing end-effector reached its pose, joint position, speed and torque limits respected,
+consensus reached.
 """
 
 from __future__ import annotations
@@ -75,6 +76,12 @@ class KinoDynamicSettings:
         tol_contact: Largest drift of a held contact along the motion [m, rad].
         tol_touchdown: Largest error of the swing end-effector at touch-down [m, rad].
         tol_joint_limit: Largest joint-limit excursion [rad].
+        tol_joint_velocity: Largest joint speed excess over its limit, as a fraction of the
+            limit [-] (the knot QPs bound the speeds; this is their solver tolerance).
+        tol_knot_rows: A whole-body knot QP that failed is infeasible (``kinematics_unreachable``)
+            when the closest step within the joint bounds misses its hard rows (held contacts,
+            palm touch-down) by more than this over the knot [m, rad]; within it the rows can
+            be met and the failure was numerical (``solver_failed``, which decides nothing).
         tol_consensus_com: Largest CoM mismatch dynamics vs kinematics [m].
         tol_consensus_linear: Largest linear momentum mismatch / m [m/s].
         tol_consensus_angular: Largest angular momentum mismatch / m [m^2/s].
@@ -91,6 +98,10 @@ class KinoDynamicSettings:
             check runs on the next one, which moves the torque by a few per cent: with rows at
             100 % of the limit, motions the QP had pressed against it failed the check at
             1.00-1.02 of the limit (3 in 40 palm problems). The check itself stays at 100 %.
+        torque_slack: Past ``min_iterations``, iterate on (up to ``max_iterations``) while
+            the motion's largest joint torque is over its limit by at most this factor, even
+            when dynamics and kinematics agree: the torque rows are linearised about the
+            previous motion, and the next iteration's rows often remove a near miss.
         early_exit: Stop after the first dynamics pass when it cannot come to rest: later
             passes only change its cost (tracking), never its constraints.
     """
@@ -107,6 +118,8 @@ class KinoDynamicSettings:
     tol_contact: float = 5e-3
     tol_touchdown: float = 1e-2
     tol_joint_limit: float = 1e-3
+    tol_joint_velocity: float = 1e-3
+    tol_knot_rows: float = 1e-6
     tol_consensus_com: float = 2e-2
     tol_consensus_linear: float = 5e-2
     tol_consensus_angular: float = 2e-2
@@ -115,6 +128,7 @@ class KinoDynamicSettings:
     torque_constraints: bool = True
     torque_row_threshold: float = 0.8
     torque_row_margin: float = 0.95
+    torque_slack: float = 1.1
     early_exit: bool = True
 
 
@@ -278,6 +292,7 @@ class KinoDynamicOptimizer:
         builder = CentroidalQPBuilder(schedule, robot.mass, *bounds, s.centroidal)
         reference: CentroidalReference | None = None
         torque_rows: list[TorqueRows] = []
+        worst_torque = 0.0
         for iteration in range(1, s.max_iterations + 1):
             run.iterations = iteration
             t1 = time.perf_counter()
@@ -303,13 +318,18 @@ class KinoDynamicOptimizer:
             kin = track_centroidal(robot, schedule, dyn.trajectory, init, swings, s.kinematics)
             run.timings["kinematics"] += time.perf_counter() - t2
             run.kin = kin
-            if not np.isfinite(kin.contact_error):
+            if kin.knot_failure is not None or not np.isfinite(kin.contact_error):
                 run.residuals["contact_error"] = kin.contact_error
+                run.residuals["knot_failure_drift"] = kin.knot_failure_drift
+                # a failed knot QP rejects only when no step within the joint bounds meets
+                # its hard rows; otherwise the solver failed and the run decides nothing
+                if kin.knot_failure is not None and kin.knot_failure_drift <= s.tol_knot_rows:
+                    return "solver_failed"
                 return "kinematics_unreachable"
             _consensus_residuals(run.residuals, dyn.trajectory, kin, robot.mass)
             reference = CentroidalReference(kin.com, kin.angular_momentum)
             if s.torque_constraints:
-                torque_rows = _torque_rows(
+                torque_rows, worst_torque = _torque_rows(
                     robot,
                     schedule,
                     kin,
@@ -317,8 +337,11 @@ class KinoDynamicOptimizer:
                     s.torque_row_threshold,
                     s.torque_row_margin,
                 )
+            # the torques of this (kinematics, forces) pair are the ones the verdict checks;
+            # a near miss is linearisation error that the next iteration's rows can remove
+            torque_near_miss = s.torque_constraints and 1.0 < worst_torque <= s.torque_slack
             if iteration >= s.min_iterations and (
-                self._consensus(run.residuals)
+                (self._consensus(run.residuals) and not torque_near_miss)
                 or not self._consensus(run.residuals, s.consensus_slack)
             ):
                 break  # agreed, or too far apart for more iterations to close the gap
@@ -333,6 +356,7 @@ class KinoDynamicOptimizer:
             contact_error=kin.contact_error,
             touchdown_error=kin.touchdown_error,
             joint_limit_violation_rad=kin.joint_limit_violation,
+            joint_velocity_ratio=kin.joint_velocity_ratio,
         )
         if not dyn.at_rest:
             return run.reject("dynamics_infeasible")
@@ -340,6 +364,7 @@ class KinoDynamicOptimizer:
             kin.contact_error <= s.tol_contact
             and kin.touchdown_error <= s.tol_touchdown
             and kin.joint_limit_violation <= s.tol_joint_limit
+            and kin.joint_velocity_ratio <= 1.0 + s.tol_joint_velocity
         ):
             return run.reject("kinematics_unreachable")
         if not self._consensus(run.residuals):
@@ -412,13 +437,16 @@ def _torque_rows(
     kin: WholeBodyTrajectory,
     dyn: CentroidalTrajectory,
     threshold: float,
-    margin: float = 1.0,
-) -> list[TorqueRows]:
+    margin: float,
+) -> tuple[list[TorqueRows], float]:
     """Linearised torque limits (the paper's) of the joints whose torque along the current
-    motion exceeds ``threshold`` of its limit, knot by knot, held within ``margin`` of it."""
+    motion exceeds ``threshold`` of its limit, knot by knot, held within ``margin`` of it;
+    and the largest torque of the current motion over its limit [-]."""
     rows = []
+    worst = 0.0
     for m in torque_maps(robot, schedule, kin):
         ratio = np.abs(m.bias - m.G @ m.forces(dyn)) / robot.tau_max
+        worst = max(worst, float(np.max(ratio)))
         selected = np.nonzero(ratio > threshold)[0]
         if selected.size:
             rows.append(
@@ -430,7 +458,7 @@ def _torque_rows(
                     margin * robot.tau_max[selected],
                 )
             )
-    return rows
+    return rows, worst
 
 
 def _measured_initial_state(

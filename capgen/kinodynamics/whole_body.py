@@ -17,7 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+import piqp
 import proxsuite
+from scipy.optimize import lsq_linear
 
 from capgen.geometry import FloatArray, yaw_frame
 from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
@@ -122,6 +124,14 @@ class WholeBodyTrajectory:
         contact_error: Largest drift of any held contact (max-norm of its 6D error).
         touchdown_error: 6D error of the swing end-effector at touch-down (0 without swing).
         joint_limit_violation: Largest excursion beyond a joint limit [rad].
+        joint_velocity_ratio: Largest joint speed along the motion (knots 1..N) over its
+            limit ``RobotModel.v_max`` [-].
+        knot_failure: ``None``, or ``solver:<ProxSuite status>`` of a knot QP that failed
+            (the tracking stops there; the errors are ``inf``).
+        knot_failure_drift: Then the drift of the held contacts over that knot [m, rad]
+            with the step within the joint bounds that comes closest to holding them
+            (bounded least squares): the solver's status alone is not trusted, the optimiser
+            rejects the motion only when the rows cannot be met (``tol_knot_rows``).
     """
 
     times: FloatArray
@@ -133,6 +143,9 @@ class WholeBodyTrajectory:
     contact_error: float
     touchdown_error: float
     joint_limit_violation: float
+    joint_velocity_ratio: float = 0.0
+    knot_failure: str | None = None
+    knot_failure_drift: float = 0.0
 
 
 def _frame_error(model: pin.Model, data: pin.Data, fid: int, target: pin.SE3) -> FloatArray:
@@ -203,7 +216,7 @@ def fit_initial_state(
         dq_upper = np.full(robot.nv, _BIG)
         dq_lower[6:] = robot.q_lower[7:] - q[7:]
         dq_upper[6:] = robot.q_upper[7:] - q[7:]
-        dq, ok = qp.solve(
+        dq, status = qp.solve(
             JW @ J + settings.ik_damping * np.eye(robot.nv),
             JW @ e,
             np.zeros((0, robot.nv)),
@@ -211,7 +224,7 @@ def fit_initial_state(
             dq_lower,
             dq_upper,
         )
-        if not ok:
+        if status != "solved":
             break
         q = pin.integrate(model, q, dq)
         q[7:] = np.clip(q[7:], robot.q_lower[7:], robot.q_upper[7:])
@@ -320,8 +333,9 @@ class _VelocityQP:
         b: FloatArray,
         v_lower: FloatArray,
         v_upper: FloatArray,
-    ) -> tuple[FloatArray, bool]:
-        """Minimise ``1/2 v'Hv + g'v`` with ``A v = b`` and ``v_lower <= v <= v_upper``."""
+    ) -> tuple[FloatArray, str]:
+        """Minimise ``1/2 v'Hv + g'v`` with ``A v = b`` and ``v_lower <= v <= v_upper``;
+        returns the solution and ``solved`` or ProxSuite's status name."""
         n_eq = A.shape[0]
         qp = self._qps.get(n_eq)
         if qp is None:
@@ -331,6 +345,10 @@ class _VelocityQP:
             qp.settings.eps_abs = 1e-6
             qp.settings.eps_rel = 1e-10
             qp.settings.max_iter = 300
+            # ProxSuite's default 1e-4 infeasibility certificate called 16 knot QPs of 12 palm
+            # problems infeasible; bounded least squares met 11 of their rows exactly
+            qp.settings.eps_primal_inf = 1e-9
+            qp.settings.eps_dual_inf = 1e-9
             qp.settings.verbose = False
             # Box bounds must be keywords: passed positionally they are silently ignored.
             qp.init(H, g, A, b, None, None, None, l_box=v_lower, u_box=v_upper)
@@ -341,8 +359,46 @@ class _VelocityQP:
             )
             qp.update(H=H, g=g, A=A, b=b, l_box=v_lower, u_box=v_upper)
         qp.solve()
-        ok = qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-        return np.array(qp.results.x), ok
+        status = qp.results.info.status
+        x = np.array(qp.results.x)
+        if status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED and np.all(np.isfinite(x)):
+            return x, "solved"
+        # ProxSuite stalls on a few ill-conditioned knots (5 of ~5,000 knot QPs of 12 palm
+        # problems, 3 of them feasible); an interior-point method finishes those
+        x_ip, solved = _solve_dense_interior_point(H, g, A, b, v_lower, v_upper)
+        if solved:
+            return x_ip, "solved"
+        return x, str(status.name)
+
+
+def _solve_dense_interior_point(
+    H: FloatArray,
+    g: FloatArray,
+    A: FloatArray,
+    b: FloatArray,
+    lower: FloatArray,
+    upper: FloatArray,
+) -> tuple[FloatArray, bool]:
+    """The knot QP by PIQP's dense interior-point solver (the fallback of ProxSuite)."""
+    solver = piqp.DenseSolver()
+    solver.settings.eps_abs = 1e-6
+    solver.settings.eps_rel = 1e-10
+    solver.settings.max_iter = 200
+    solver.settings.verbose = False
+    solver.setup(
+        np.asfortranarray(H),
+        g,
+        np.asfortranarray(A) if A.shape[0] else None,
+        b if A.shape[0] else None,
+        None,
+        None,
+        None,
+        np.where(lower <= -_BIG, -np.inf, lower),
+        np.where(upper >= _BIG, np.inf, upper),
+    )
+    status = solver.solve()
+    x = np.array(solver.result.x)
+    return x, bool(status == piqp.PIQP_SOLVED and np.all(np.isfinite(x)))
 
 
 def track_centroidal(
@@ -358,10 +414,11 @@ def track_centroidal(
     At each knot ``i + 1`` the velocity ``v`` that moves ``q_i`` to ``q_{i+1} = q_i + dt v``
     solves a QP that holds every contact active at both knots (hard rows), brings the swing
     end-effector to its path, tracks the CoM ``r_{i+1}`` and the momenta ``(l, k)_{i+1}`` of
-    ``target`` and keeps every joint inside its limits (box rows). The QP is re-linearised at
-    the predicted ``q_{i+1}`` (Gauss-Newton at position level) up to ``knot_iterations``
-    times, until the correction is below ``knot_step_tolerance``; a swinging palm's touch-down
-    pose is a hard row at its touch-down knot (``touchdown_hard_palms``).
+    ``target`` and keeps every joint inside its position and speed limits (box rows). The QP
+    is re-linearised at the predicted ``q_{i+1}`` (Gauss-Newton at position level) up to
+    ``knot_iterations`` times, until the correction is below ``knot_step_tolerance``; a
+    swinging palm's touch-down pose is a hard row at its touch-down knot
+    (``touchdown_hard_palms``).
     """
     model, data = robot.model, robot.data
     qp = _VelocityQP(robot.nv)  # fresh per motion: labels never depend on the previous one
@@ -401,8 +458,8 @@ def track_centroidal(
                 dt,
                 settings,
             )
-            if dv is None:
-                return _failed(schedule, qs, vs, i)
+            if isinstance(dv, _KnotFailure):
+                return _failed(schedule, qs, vs, i, dv)
             v = v + dv
             if float(np.max(np.abs(dv))) * dt <= settings.knot_step_tolerance:
                 break
@@ -422,9 +479,43 @@ def track_centroidal(
     violation = float(
         max(np.max(qs[:, 7:] - robot.q_upper[7:]), np.max(robot.q_lower[7:] - qs[:, 7:]), 0.0)
     )
+    speed_ratio = float(np.max(np.abs(vs[1:, 6:]) / robot.v_max[None, :], initial=0.0))
     return WholeBodyTrajectory(
-        schedule.times, qs, vs, coms, lin, ang, contact_error, touchdown_error, violation
+        schedule.times,
+        qs,
+        vs,
+        coms,
+        lin,
+        ang,
+        contact_error,
+        touchdown_error,
+        violation,
+        joint_velocity_ratio=speed_ratio,
     )
+
+
+@dataclass(frozen=True)
+class _KnotFailure:
+    """A knot QP that failed: ``infeasible`` or ``solver:<status>``, and the held-contact
+    drift [m, rad] of the least-squares step within the joint bounds."""
+
+    kind: str
+    drift: float
+
+
+def _failure_of(
+    status: str, A: FloatArray, b: FloatArray, lower: FloatArray, upper: FloatArray, dt: float
+) -> _KnotFailure:
+    """Measure a failed knot QP by its hard rows, not by the solver's word: the step within
+    the bounds that comes closest to ``A dv = b`` (bounded least squares) leaves the held
+    contacts drifting ``|A dv - b|_inf dt`` [m, rad] over the knot."""
+    if A.shape[0] == 0:
+        return _KnotFailure(f"solver:{status}", 0.0)
+    finite_lower = np.where(lower <= -_BIG, -np.inf, lower)
+    finite_upper = np.where(upper >= _BIG, np.inf, upper)
+    fit = lsq_linear(A, b, bounds=(finite_lower, finite_upper), method="bvls", tol=1e-12)
+    drift = float(np.max(np.abs(A @ fit.x - b))) * dt
+    return _KnotFailure(f"solver:{status}", drift)
 
 
 def _knot_correction(
@@ -441,9 +532,10 @@ def _knot_correction(
     h_target: FloatArray,
     dt: float,
     settings: KinematicsSettings,
-) -> FloatArray | None:
+) -> FloatArray | _KnotFailure:
     """Velocity correction ``dv`` from the task errors and Jacobians at the predicted
-    ``q_next``: a position error ``err`` asks for ``J dv = err / dt``. ``None`` if its QP
+    ``q_next``: a position error ``err`` asks for ``J dv = err / dt``; joints stay within their
+    position limits at ``q_next`` and their speed limits. A :class:`_KnotFailure` if its QP
     failed."""
     model, data = robot.model, robot.data
     nv = robot.nv
@@ -491,23 +583,41 @@ def _knot_correction(
     g[joints] -= settings.w_posture * (posture_rate - v[6:])
     dv_lower = np.full(nv, -_BIG)
     dv_upper = np.full(nv, _BIG)
-    dv_lower[6:] = (robot.q_lower[7:] - q_now[7:]) / dt - v[6:]
-    dv_upper[6:] = (robot.q_upper[7:] - q_now[7:]) / dt - v[6:]
+    # both bounds contain -v[6:] (stopping) while q_now is within its limits, so they meet
+    dv_lower[6:] = np.maximum((robot.q_lower[7:] - q_now[7:]) / dt, -robot.v_max) - v[6:]
+    dv_upper[6:] = np.minimum((robot.q_upper[7:] - q_now[7:]) / dt, robot.v_max) - v[6:]
     A = np.vstack(A_rows) if A_rows else np.zeros((0, nv))
     b = np.concatenate(b_rows) if b_rows else np.zeros(0)
-    dv, ok = qp.solve(H, g, A, b, dv_lower, dv_upper)
-    return dv if ok else None
+    dv, status = qp.solve(H, g, A, b, dv_lower, dv_upper)
+    if status == "solved":
+        return dv
+    return _failure_of(status, A, b, dv_lower, dv_upper, dt)
 
 
 def _failed(
-    schedule: ContactSchedule, qs: FloatArray, vs: FloatArray, knot: int
+    schedule: ContactSchedule,
+    qs: FloatArray,
+    vs: FloatArray,
+    knot: int,
+    failure: _KnotFailure,
 ) -> WholeBodyTrajectory:
     """Trajectory of a tracking whose knot QP failed: the reached knots repeated, errors inf."""
     qs[knot + 1 :] = qs[knot]
     vs[knot + 1 :] = 0.0
     nan3 = np.full((len(qs), 3), np.nan)
     return WholeBodyTrajectory(
-        schedule.times, qs, vs, nan3, nan3.copy(), nan3.copy(), np.inf, np.inf, np.inf
+        schedule.times,
+        qs,
+        vs,
+        nan3,
+        nan3.copy(),
+        nan3.copy(),
+        np.inf,
+        np.inf,
+        np.inf,
+        joint_velocity_ratio=np.inf,
+        knot_failure=failure.kind,
+        knot_failure_drift=failure.drift,
     )
 
 

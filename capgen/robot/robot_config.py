@@ -69,6 +69,8 @@ class RobotLimits:
         com_upper_in_foot: Upper corner of that box [m].
         position_margin: Margin kept inside every URDF joint position limit [rad].
         torque_scale: Fraction of the URDF effort limits that the torque check allows [-].
+        velocity_scale: Fraction of the URDF joint velocity limits that the whole-body motion
+            may use [-] (a bound of its knot QPs and a check of the final motion).
     """
 
     angular_momentum_max: tuple[float, float, float] = (5.0, 5.0, 3.0)
@@ -76,6 +78,7 @@ class RobotLimits:
     com_upper_in_foot: tuple[float, float, float] = (0.3, 0.3, 1.05)
     position_margin: float = 0.0
     torque_scale: float = 1.0
+    velocity_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -232,9 +235,16 @@ def robot_config_from_dict(raw: Mapping[str, Any]) -> RobotConfig:
         ),
         position_margin=float(limits_raw.pop("position_margin", defaults.position_margin)),
         torque_scale=float(limits_raw.pop("torque_scale", defaults.torque_scale)),
+        velocity_scale=float(limits_raw.pop("velocity_scale", defaults.velocity_scale)),
     )
     if limits_raw:
         raise RobotConfigError(f"limits.{next(iter(limits_raw))}", "unknown field")
+    for name in ("torque_scale", "velocity_scale"):
+        value = getattr(limits, name)
+        if not value > 0.0:  # NaN fails too
+            raise RobotConfigError(
+                f"limits.{name}", f"must be a fraction of the URDF limits > 0, got {value}"
+            )
     return RobotConfig(
         name=str(raw["name"]),
         urdf=str(raw["urdf"]),

@@ -123,6 +123,8 @@ class RobotModel:
         end_effectors: Contact end-effectors by role.
         q_lower, q_upper: Joint position limits (``nq``, base rows unbounded) with the margin.
         tau_max: Allowed joint torque magnitudes (``nv - 6``) [N m].
+        v_max: Allowed joint speeds (``nv - 6``) [rad/s]; ``inf`` where the URDF gives none
+            (a zero or missing limit).
     """
 
     def __init__(self, config: RobotConfig) -> None:
@@ -153,6 +155,8 @@ class RobotModel:
         self.q_lower[:7] = -np.inf
         self.q_upper[:7] = np.inf
         self.tau_max = config.limits.torque_scale * np.array(self.model.effortLimit[6:])
+        urdf_speed = np.array(self.model.velocityLimit[6:], dtype=float)
+        self.v_max = np.where(urdf_speed > 0.0, config.limits.velocity_scale * urdf_speed, np.inf)
 
     @property
     def name(self) -> str:

@@ -55,6 +55,7 @@ limits:
   com_upper_in_foot: [0.20, 0.20, 0.70]
   position_margin: 0.0
   torque_scale: 1.0
+  velocity_scale: 1.0
 reach:                           # measured by cap-reach (static kinematics), [m]
   com_lower_in_foot: [-0.211, -0.264, 0.473]  # CoM box a sole holds
   com_upper_in_foot: [0.216, 0.084, 0.716]

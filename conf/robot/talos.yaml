@@ -37,6 +37,7 @@ limits:
   com_upper_in_foot: [0.30, 0.30, 0.90]  # the knee stays bent below 0.90 m
   position_margin: 0.0                    # [rad] kept inside URDF joint limits
   torque_scale: 1.0                       # [-] fraction of URDF effort limits allowed
+  velocity_scale: 1.0                     # [-] fraction of URDF joint velocity limits allowed
 reach:                           # measured by cap-reach (static kinematics), [m]
   com_lower_in_foot: [-0.237, -0.311, 0.595]  # CoM box a sole holds
   com_upper_in_foot: [0.298, 0.161, 0.927]

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings, capture_schedule
 from capgen.capture.problem import CaptureProblem
 from capgen.kinodynamics import CentroidalSettings, CentroidalState, QPWorkspace, solve_centroidal
 from capgen.projection import PalmFan, arm_model, palm_capture_rays, square_surface
+from capgen.robot import RobotModel, load_robot, load_robot_config
 
 FOOT = [0.0, 0.085, 0.0, 0.0, 0.0, 0.0]
 COM = [0.0, 0.085, 0.86]
@@ -114,8 +117,8 @@ def test_push_toward_a_wall_is_stopped_by_a_palm_contact_in_the_dynamics(
     labeler: CaptureLabeler,
 ) -> None:
     """The centroidal dynamics stops a push toward a wall with a palm on it, and cannot
-    without it. (The full labeler still rejects this Talos palm capture in its kinematics or
-    wrist-torque checks: see docs/design.md, "Known limits".)"""
+    without it. (The same claim through the full labeler, on a wall where Talos' arm can
+    make the contact in time, is the last test of this module.)"""
     robot = labeler.robot
     m = robot.mass
     push = [0.0, 0.5 * m, 0.0]  # toward +y, where the wall is
@@ -177,15 +180,17 @@ def _palm_on_a_wall_beside(
 
 
 @pytest.mark.parametrize(
-    ("push_mps", "wall_m", "elevation_deg"), [(0.1, 0.25, -65.0), (0.2, 0.2, -70.0)]
+    ("push_mps", "wall_m", "elevation_deg"), [(0.1, 0.25, -65.0), (0.25, 0.25, -70.0)]
 )
 def test_a_robot_that_stands_can_also_touch_a_wall_beside_it(
     labeler: CaptureLabeler, push_mps: float, wall_m: float, elevation_deg: float
 ) -> None:
     """Touching a reachable wall must not make a robot that can stand fall: the palm capture
     is found and the palm is on the wall at touch-down. Before labeler v2 (d9d088a) the first
-    case failed on the wrist torque (1.10x its limit, the torque rows held at 100 %) and the
-    second with the palm 1.6 cm short of the wall (weighted touch-down, tolerance 1 cm)."""
+    case failed on the wrist torque (1.10x its limit, the torque rows held at 100 %). The
+    second case of v2, (0.2, 0.2, -70), fails since joint speeds are bounded (the wrist,
+    at its 1.76 rad/s, reaches the wall only at 0.6 s, and then needs 1.09x its torque):
+    docs/design.md, "Known limits"."""
     problem = _palm_on_a_wall_beside(labeler, push_mps, wall_m, elevation_deg)
     zero = labeler.label({**problem, "motion": "zero_step", "capture_pose": None})
     palm = labeler.label(problem)
@@ -194,3 +199,58 @@ def test_a_robot_that_stands_can_also_touch_a_wall_beside_it(
     # the hard touch-down row puts the palm on the wall, not within the 1 cm tolerance
     assert palm.residuals["touchdown_error"] <= 2e-3
     assert palm.residuals["contact_error"] <= 2e-3
+
+
+def _joint_speeds(robot: RobotModel, q: np.ndarray, dt: float) -> np.ndarray:
+    """Joint speeds between knots, recomputed from the configurations alone [rad/s]."""
+    return np.array(
+        [pin.difference(robot.model, q[i], q[i + 1])[6:] / dt for i in range(len(q) - 1)]
+    )
+
+
+def test_a_captured_palm_motion_keeps_every_joint_within_its_speed_limit(
+    labeler: CaptureLabeler,
+) -> None:
+    """The arm swings to the wall fast (it did at up to 2.18x the URDF limits before the
+    limits were enforced) but within every joint's speed limit."""
+    robot = labeler.robot
+    palm = labeler.label(_palm_on_a_wall_beside(labeler, 0.3, 0.25, -70.0), keep_trajectories=True)
+    assert palm.captured is True, palm.attempts
+    assert palm.motion_result is not None and palm.motion_result.whole_body is not None
+    speeds = _joint_speeds(robot, palm.motion_result.whole_body.q, labeler.settings.dt)
+    ratio = np.max(np.abs(speeds) / robot.v_max)
+    assert 0.3 < ratio <= 1.0 + 1e-3
+    assert palm.residuals["joint_velocity_ratio"] == pytest.approx(ratio, abs=1e-6)
+
+
+def test_an_arm_too_slow_to_reach_the_wall_in_time_does_not_capture_with_it() -> None:
+    """With joint speeds capped at a tenth of the URDF limits, the same wall cannot be
+    touched by the last touch-down time (0.6 s), while standing needs no speed at all."""
+    config = load_robot_config("talos")
+    slow = dataclasses.replace(
+        config, limits=dataclasses.replace(config.limits, velocity_scale=0.1)
+    )
+    labeler = CaptureLabeler(load_robot(slow))
+    problem = _palm_on_a_wall_beside(labeler, 0.2, 0.2, -70.0)
+    zero = labeler.label({**problem, "motion": "zero_step", "capture_pose": None})
+    palm = labeler.label(problem)
+    assert zero.captured is True
+    assert palm.captured is False
+    assert {reason for _, reason in palm.attempts} == {"kinematics_unreachable"}
+
+
+def test_a_push_toward_a_wall_is_captured_with_a_palm_on_it_and_not_without(
+    labeler: CaptureLabeler,
+) -> None:
+    """The full labeler (whole body, torques, speeds): a 0.3 m/s push toward a wall 0.25 m
+    beside the left shoulder topples the robot on its one foot, and is stopped by putting the
+    left palm on the wall, which then pushes back (found by a sweep of pushes, walls and palm
+    heights; at 0.25 m/s both capture)."""
+    problem = _palm_on_a_wall_beside(labeler, 0.3, 0.25, -70.0)
+    zero = labeler.label({**problem, "motion": "zero_step", "capture_pose": None})
+    palm = labeler.label(problem, keep_trajectories=True)
+    assert zero.captured is False and zero.reason == "dynamics_infeasible"
+    assert palm.captured is True, palm.attempts
+    assert palm.motion_result is not None and palm.motion_result.centroidal is not None
+    palm_force = palm.motion_result.centroidal.forces[:, 1].sum(axis=1)  # (N+1, 3) [N]
+    assert palm_force[:, 1].min() < -50.0  # the wall pushes the robot back along -y

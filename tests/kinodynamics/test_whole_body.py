@@ -15,6 +15,7 @@ from capgen.kinodynamics.optimizer import KinoDynamicOptimizer, KinoDynamicSetti
 from capgen.kinodynamics.whole_body import (
     InitialState,
     KinematicsSettings,
+    _failure_of,
     fit_initial_state,
     free_end_effector_targets,
     reference_configuration_on,
@@ -147,3 +148,20 @@ def test_a_nan_state_does_not_poison_later_fits(
     assert after.contact_error < 1e-4, after.contact_error
     assert after.com_error < 5e-3, after.com_error
     assert np.allclose(after.q, before.q, atol=1e-4)
+
+
+def test_a_failed_knot_qp_is_measured_by_its_rows_not_its_status() -> None:
+    """A knot QP that failed is judged by the closest step within the joint bounds: rows it
+    can meet inside the box drift nothing (the failure was numerical), rows it cannot drift
+    by the distance to the box over the knot."""
+    dt = 0.1
+    A = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]])
+    lower, upper = np.full(3, -1.0), np.full(3, 1.0)
+    reachable = _failure_of("PROXQP_MAX_ITER_REACHED", A, np.array([0.5, 1.5]), lower, upper, dt)
+    assert reachable.kind == "solver:PROXQP_MAX_ITER_REACHED"
+    assert reachable.drift == pytest.approx(0.0, abs=1e-9)
+    out_of_box = _failure_of("PROXQP_PRIMAL_INFEASIBLE", A, np.array([3.0, 0.0]), lower, upper, dt)
+    assert out_of_box.drift == pytest.approx((3.0 - 1.0) * dt)
+    # unbounded base rows (the solver's +-1e20) are no bound at all
+    free = np.array([-1e20, -1e20, -1e20]), np.array([1e20, 1e20, 1e20])
+    assert _failure_of("X", A, np.array([30.0, 0.0]), *free, dt).drift == pytest.approx(0.0)

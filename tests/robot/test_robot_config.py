@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -93,3 +94,22 @@ def test_palm_rays_that_are_not_a_list_are_named() -> None:
     raw["reach"]["palm_rays"] = {"elevation": -50.0}
     with pytest.raises(RobotConfigError, match=r"'reach.palm_rays'.*list of rays"):
         robot_config_from_dict(raw)
+
+
+@pytest.mark.parametrize("name", ["torque_scale", "velocity_scale"])
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan")])
+def test_a_limit_scale_that_is_not_positive_is_named(name: str, value: float) -> None:
+    raw = _raw("talos")
+    raw["limits"][name] = value
+    with pytest.raises(RobotConfigError, match=rf"limits\.{name}.*> 0"):
+        robot_config_from_dict(raw)
+
+
+def test_joint_speed_limits_come_from_the_urdf_scaled() -> None:
+    raw = _raw("talos")
+    raw["limits"]["velocity_scale"] = 0.5
+    full = RobotModel(load_robot_config("talos"))
+    half = RobotModel(robot_config_from_dict(raw))
+    assert full.v_max.shape == (full.nv - 6,)
+    assert np.all(full.v_max > 0.0)
+    np.testing.assert_allclose(half.v_max, 0.5 * full.v_max)
