@@ -78,10 +78,6 @@ class KinoDynamicSettings:
         tol_joint_limit: Largest joint-limit excursion [rad].
         tol_joint_velocity: Largest joint speed excess over its limit, as a fraction of the
             limit [-] (the knot QPs bound the speeds; this is their solver tolerance).
-        tol_knot_rows: A whole-body knot QP that failed is infeasible (``kinematics_unreachable``)
-            when the closest step within the joint bounds misses its hard rows (held contacts,
-            palm touch-down) by more than this over the knot [m, rad]; within it the rows can
-            be met and the failure was numerical (``solver_failed``, which decides nothing).
         tol_consensus_com: Largest CoM mismatch dynamics vs kinematics [m].
         tol_consensus_linear: Largest linear momentum mismatch / m [m/s].
         tol_consensus_angular: Largest angular momentum mismatch / m [m^2/s].
@@ -119,7 +115,6 @@ class KinoDynamicSettings:
     tol_touchdown: float = 1e-2
     tol_joint_limit: float = 1e-3
     tol_joint_velocity: float = 1e-3
-    tol_knot_rows: float = 1e-6
     tol_consensus_com: float = 2e-2
     tol_consensus_linear: float = 5e-2
     tol_consensus_angular: float = 2e-2
@@ -232,6 +227,9 @@ class KinoDynamicOptimizer:
             initial_com_m=init.com_error,
             initial_contact=init.contact_error,
             initial_momentum=init.momentum_error,
+            # the pushed state's joint speeds over their limits: given, not chosen, so not a
+            # check (the motion's own speeds from knot 1 on are: ``joint_velocity_ratio``)
+            initial_velocity_ratio=float(np.max(np.abs(init.v[6:]) / self.robot.v_max)),
         )
         # every check reads "not within", so that a NaN fails it
         if not (
@@ -321,9 +319,10 @@ class KinoDynamicOptimizer:
             if kin.knot_failure is not None or not np.isfinite(kin.contact_error):
                 run.residuals["contact_error"] = kin.contact_error
                 run.residuals["knot_failure_drift"] = kin.knot_failure_drift
-                # a failed knot QP rejects only when no step within the joint bounds meets
-                # its hard rows; otherwise the solver failed and the run decides nothing
-                if kin.knot_failure is not None and kin.knot_failure_drift <= s.tol_knot_rows:
+                # A failed knot QP rejects only when even the closest step within the joint
+                # bounds misses its hard rows by more than the whole motion's contact
+                # tolerance; a smaller (or unknown, NaN) miss decides nothing.
+                if kin.knot_failure is not None and not kin.knot_failure_drift > s.tol_contact:
                     return "solver_failed"
                 return "kinematics_unreachable"
             _consensus_residuals(run.residuals, dyn.trajectory, kin, robot.mass)
@@ -339,7 +338,9 @@ class KinoDynamicOptimizer:
                 )
             # the torques of this (kinematics, forces) pair are the ones the verdict checks;
             # a near miss is linearisation error that the next iteration's rows can remove
-            torque_near_miss = s.torque_constraints and 1.0 < worst_torque <= s.torque_slack
+            torque_near_miss = (
+                s.torque_constraints and s.check_torques and 1.0 < worst_torque <= s.torque_slack
+            )
             if iteration >= s.min_iterations and (
                 (self._consensus(run.residuals) and not torque_near_miss)
                 or not self._consensus(run.residuals, s.consensus_slack)

@@ -7,7 +7,8 @@ Two pure steps, each a small damped least-squares or QP problem per knot:
   least-kinetic-energy ``v0`` that keeps the contacts fixed and produces the given momenta.
 * :func:`track_centroidal` moves the robot knot by knot: held contacts fixed (hard), the swing
   end-effector along its path to the capture pose at touch-down, the CoM and centroidal momentum
-  of the dynamics tracked, joint limits respected (hard, ProxSuite box constraints).
+  of the dynamics tracked, joint position and speed limits respected (hard box constraints of
+  ProxSuite dense QPs, with PIQP's dense interior-point solver as their fallback).
 """
 
 from __future__ import annotations
@@ -128,10 +129,12 @@ class WholeBodyTrajectory:
             limit ``RobotModel.v_max`` [-].
         knot_failure: ``None``, or ``solver:<ProxSuite status>`` of a knot QP that failed
             (the tracking stops there; the errors are ``inf``).
-        knot_failure_drift: Then the drift of the held contacts over that knot [m, rad]
-            with the step within the joint bounds that comes closest to holding them
-            (bounded least squares): the solver's status alone is not trusted, the optimiser
-            rejects the motion only when the rows cannot be met (``tol_knot_rows``).
+        knot_failure_drift: Then the largest miss of its hard rows (held contacts and a
+            palm's touch-down pose) over that knot [m, rad] with the step within the joint
+            bounds that comes closest to meeting them (bounded least squares; an upper bound
+            of the smallest miss, NaN if that fit did not converge): the solver's status
+            alone is not trusted, the optimiser rejects the motion only when the miss alone
+            exceeds its contact tolerance.
     """
 
     times: FloatArray
@@ -496,8 +499,8 @@ def track_centroidal(
 
 @dataclass(frozen=True)
 class _KnotFailure:
-    """A knot QP that failed: ``infeasible`` or ``solver:<status>``, and the held-contact
-    drift [m, rad] of the least-squares step within the joint bounds."""
+    """A knot QP that failed: ``solver:<status>``, and the miss of its hard rows [m, rad]
+    by the least-squares step within the joint bounds (see ``WholeBodyTrajectory``)."""
 
     kind: str
     drift: float
@@ -513,7 +516,11 @@ def _failure_of(
         return _KnotFailure(f"solver:{status}", 0.0)
     finite_lower = np.where(lower <= -_BIG, -np.inf, lower)
     finite_upper = np.where(upper >= _BIG, np.inf, upper)
+    # lsq_linear wants lower < upper: a joint pinned at one value gets a 1e-12 rad/s slot
+    finite_upper = np.maximum(finite_upper, finite_lower + 1e-12)
     fit = lsq_linear(A, b, bounds=(finite_lower, finite_upper), method="bvls", tol=1e-12)
+    if fit.status < 1:  # not converged: no claim either way
+        return _KnotFailure(f"solver:{status}", float("nan"))
     drift = float(np.max(np.abs(A @ fit.x - b))) * dt
     return _KnotFailure(f"solver:{status}", drift)
 
@@ -583,9 +590,13 @@ def _knot_correction(
     g[joints] -= settings.w_posture * (posture_rate - v[6:])
     dv_lower = np.full(nv, -_BIG)
     dv_upper = np.full(nv, _BIG)
-    # both bounds contain -v[6:] (stopping) while q_now is within its limits, so they meet
-    dv_lower[6:] = np.maximum((robot.q_lower[7:] - q_now[7:]) / dt, -robot.v_max) - v[6:]
-    dv_upper[6:] = np.minimum((robot.q_upper[7:] - q_now[7:]) / dt, robot.v_max) - v[6:]
+    # the new joint speeds, within their limits, and as far toward the position limits as
+    # those allow: clipping both ends keeps lower <= upper even for a joint already outside
+    # its position limits (then it returns at full speed; the limit check rejects the motion)
+    speed_lower = np.clip((robot.q_lower[7:] - q_now[7:]) / dt, -robot.v_max, robot.v_max)
+    speed_upper = np.clip((robot.q_upper[7:] - q_now[7:]) / dt, -robot.v_max, robot.v_max)
+    dv_lower[6:] = speed_lower - v[6:]
+    dv_upper[6:] = speed_upper - v[6:]
     A = np.vstack(A_rows) if A_rows else np.zeros((0, nv))
     b = np.concatenate(b_rows) if b_rows else np.zeros(0)
     dv, status = qp.solve(H, g, A, b, dv_lower, dv_upper)

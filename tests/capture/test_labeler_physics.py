@@ -12,6 +12,7 @@ import pytest
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings, capture_schedule
 from capgen.capture.problem import CaptureProblem
 from capgen.kinodynamics import CentroidalSettings, CentroidalState, QPWorkspace, solve_centroidal
+from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.projection import PalmFan, arm_model, palm_capture_rays, square_surface
 from capgen.robot import RobotModel, load_robot, load_robot_config
 
@@ -211,26 +212,34 @@ def _joint_speeds(robot: RobotModel, q: np.ndarray, dt: float) -> np.ndarray:
 def test_a_captured_palm_motion_keeps_every_joint_within_its_speed_limit(
     labeler: CaptureLabeler,
 ) -> None:
-    """The arm swings to the wall fast (it did at up to 2.18x the URDF limits before the
-    limits were enforced) but within every joint's speed limit."""
+    """The arm swings to the wall as fast as its wrist allows (such swings ran at up to
+    2.18x the URDF limits before the limits were enforced), and no faster."""
     robot = labeler.robot
-    palm = labeler.label(_palm_on_a_wall_beside(labeler, 0.3, 0.25, -70.0), keep_trajectories=True)
+    palm = labeler.label(_palm_on_a_wall_beside(labeler, 0.1, 0.25, -65.0), keep_trajectories=True)
     assert palm.captured is True, palm.attempts
     assert palm.motion_result is not None and palm.motion_result.whole_body is not None
     speeds = _joint_speeds(robot, palm.motion_result.whole_body.q, labeler.settings.dt)
     ratio = np.max(np.abs(speeds) / robot.v_max)
-    assert 0.3 < ratio <= 1.0 + 1e-3
+    assert 0.99 < ratio <= 1.0 + 1e-3  # the bound is active, and holds
     assert palm.residuals["joint_velocity_ratio"] == pytest.approx(ratio, abs=1e-6)
 
 
-def test_an_arm_too_slow_to_reach_the_wall_in_time_does_not_capture_with_it() -> None:
-    """With joint speeds capped at a tenth of the URDF limits, the same wall cannot be
-    touched by the last touch-down time (0.6 s), while standing needs no speed at all."""
+@pytest.fixture(scope="module")
+def slow_labeler() -> CaptureLabeler:
+    """Talos with joint speeds capped at a tenth of the URDF limits."""
     config = load_robot_config("talos")
     slow = dataclasses.replace(
         config, limits=dataclasses.replace(config.limits, velocity_scale=0.1)
     )
-    labeler = CaptureLabeler(load_robot(slow))
+    return CaptureLabeler(load_robot(slow))
+
+
+def test_an_arm_too_slow_to_reach_the_wall_in_time_does_not_capture_with_it(
+    slow_labeler: CaptureLabeler,
+) -> None:
+    """With joint speeds capped at a tenth of the URDF limits, the same wall cannot be
+    touched by the last touch-down time (0.6 s), while standing needs no speed at all."""
+    labeler = slow_labeler
     problem = _palm_on_a_wall_beside(labeler, 0.2, 0.2, -70.0)
     zero = labeler.label({**problem, "motion": "zero_step", "capture_pose": None})
     palm = labeler.label(problem)
@@ -254,3 +263,38 @@ def test_a_push_toward_a_wall_is_captured_with_a_palm_on_it_and_not_without(
     assert palm.motion_result is not None and palm.motion_result.centroidal is not None
     palm_force = palm.motion_result.centroidal.forces[:, 1].sum(axis=1)  # (N+1, 3) [N]
     assert palm_force[:, 1].min() < -50.0  # the wall pushes the robot back along -y
+
+
+def test_the_pushed_velocity_is_given_and_the_motion_slows_it_within_the_limits(
+    slow_labeler: CaptureLabeler,
+) -> None:
+    """The velocity right after a push is the problem's, not the motion's: over the capped
+    limits it is recorded, not rejected, and from the first knot on every joint is within."""
+    robot = slow_labeler.robot
+    res = slow_labeler.label(_zero_step(robot.mass, [0.35, 0.0, 0.0]))
+    assert res.captured is True, res.reason
+    assert res.residuals["initial_velocity_ratio"] > 1.0
+    assert res.residuals["joint_velocity_ratio"] <= 1.0 + 1e-3
+
+
+def test_a_torque_just_over_its_limit_is_iterated_on_not_rejected(
+    labeler: CaptureLabeler,
+) -> None:
+    """A zero-step sample of the test set (seed 1000) whose third iteration ends at 1.05x a
+    joint's torque limit: the torque rows are linearised about the previous motion, and two
+    more iterations bring it to 0.94x. Without ``torque_slack`` it was a ``torque_limit``."""
+    problem = {
+        "motion": "zero_step",
+        "stance_foot": "left",
+        "stance_foot_pose": [0.7, -0.3886, -0.0671, 0.2572, 0.1202, -0.9309],
+        "com_position": [0.6693, -0.502, 0.7704],
+        "linear_momentum": [0.796, 5.488, -0.012],
+    }
+    strict_torque = KinoDynamicSettings(torque_slack=1.0)
+    settings = dataclasses.replace(CaptureSettings(), optimizer=strict_torque)
+    strict = CaptureLabeler(labeler.robot, settings)
+    rejected = strict.label(problem)
+    iterated = labeler.label(problem)
+    assert rejected.reason == "torque_limit" and rejected.residuals["torque_ratio"] > 1.0
+    assert iterated.captured is True and iterated.iterations > 3
+    assert iterated.residuals["torque_ratio"] <= 1.0

@@ -9,6 +9,7 @@ import pinocchio as pin
 import pytest
 
 from capgen.geometry import pose_to_se3
+from capgen.kinodynamics import whole_body
 from capgen.kinodynamics.centroidal_state import CentroidalState
 from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
 from capgen.kinodynamics.optimizer import KinoDynamicOptimizer, KinoDynamicSettings
@@ -16,6 +17,7 @@ from capgen.kinodynamics.whole_body import (
     InitialState,
     KinematicsSettings,
     _failure_of,
+    _solve_dense_interior_point,
     fit_initial_state,
     free_end_effector_targets,
     reference_configuration_on,
@@ -165,3 +167,65 @@ def test_a_failed_knot_qp_is_measured_by_its_rows_not_its_status() -> None:
     # unbounded base rows (the solver's +-1e20) are no bound at all
     free = np.array([-1e20, -1e20, -1e20]), np.array([1e20, 1e20, 1e20])
     assert _failure_of("X", A, np.array([30.0, 0.0]), *free, dt).drift == pytest.approx(0.0)
+
+
+def test_bounds_at_the_solver_infinity_are_no_bounds_for_the_row_check() -> None:
+    """ProxSuite's +-1e20 marks an unbounded (base) coordinate: a row asking for more than
+    1e20 must not read as out of the box."""
+    A = np.array([[1.0, 0.0]])
+    big = np.array([-1e20, -1e20]), np.array([1e20, 1e20])
+    assert _failure_of("X", A, np.array([1e21]), *big, 0.1).drift == pytest.approx(0.0)
+
+
+def test_the_dense_interior_point_fallback_solves_a_known_qp() -> None:
+    """min |x - (1, 2, 3)|^2 / 2 with x0 + x1 = 1 and x2 <= 0.5: x = (0, 1, 0.5)."""
+    x, solved = _solve_dense_interior_point(
+        np.eye(3),
+        -np.array([1.0, 2.0, 3.0]),
+        np.array([[1.0, 1.0, 0.0]]),
+        np.array([1.0]),
+        np.full(3, -1e20),
+        np.array([1e20, 1e20, 0.5]),
+    )
+    assert solved
+    np.testing.assert_allclose(x, [0.0, 1.0, 0.5], atol=1e-6)
+
+
+def test_a_knot_qp_failure_on_meetable_rows_decides_nothing(
+    talos: RobotModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """If every knot QP with hard rows failed (a solver that stalls), standing still is
+    neither captured nor rejected: its rows are met by least squares, so the failure is the
+    solver's (``solver_failed``, undecided), not the robot's."""
+    real_solve = whole_body._VelocityQP.solve
+
+    def stalling(self, H, g, A, b, lower, upper):  # type: ignore[no-untyped-def]
+        x, status = real_solve(self, H, g, A, b, lower, upper)
+        return (x, "PROXQP_MAX_ITER_REACHED") if A.shape[0] else (x, status)
+
+    monkeypatch.setattr(whole_body._VelocityQP, "solve", stalling)
+    ee = talos.config.end_effectors["left_foot"]
+    schedule = ContactSchedule(
+        (ContactPhase("left_foot", FOOT, 0.0, math.inf, ee.half_length, ee.half_width),), 1.5, 0.1
+    )
+    state = CentroidalState(np.array([0.0, 0.085, 0.86]), np.zeros(3), np.zeros(3))
+    result = KinoDynamicOptimizer(talos).optimize(schedule, state)
+    assert result.reason == "solver_failed"
+    assert result.residuals["knot_failure_drift"] < 1e-6
+
+
+def test_a_joint_outside_its_limits_is_rejected_not_a_crash(talos: RobotModel) -> None:
+    """A given q0 with a joint 0.15 rad past its limit, more than its speed limit can undo in
+    one knot: the speed box stays well-formed (the joint returns at full speed) and the
+    motion is rejected on its joint limits."""
+    init = _fit(talos, [0.0, 0.085, 0.86])
+    q0 = init.q.copy()
+    head = _joint_q_index(talos, "head_1_joint")
+    q0[head] = talos.q_upper[head] + 0.15
+    ee = talos.config.end_effectors["left_foot"]
+    schedule = ContactSchedule(
+        (ContactPhase("left_foot", FOOT, 0.0, math.inf, ee.half_length, ee.half_width),), 1.5, 0.1
+    )
+    result = KinoDynamicOptimizer(talos).optimize(schedule, q0=q0, v0=np.zeros(talos.nv))
+    assert result.reason == "kinematics_unreachable"
+    assert result.residuals["joint_limit_violation_rad"] == pytest.approx(0.15, abs=1e-6)
