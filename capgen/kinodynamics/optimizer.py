@@ -135,7 +135,8 @@ class KinoDynamicResult:
         feasible: Every check passed.
         reason: First failed check (see ``REASONS``) or ``feasible``.
         iterations: Dynamics/kinematics iterations run.
-        residuals: The numbers that decided (names with units in ``RESIDUAL_UNITS``).
+        residuals: The numbers that decided, by name (a unit suffix where one applies, e.g.
+            ``consensus_com_m``; ratios and mass-normalised errors as the settings define them).
         timings: Seconds per stage (``initial``, ``dynamics``, ``kinematics``, ``torques``).
         centroidal: Last centroidal trajectory, if any.
         whole_body: Last whole-body trajectory, if any.
