@@ -78,6 +78,24 @@ def mirror_pose(pose: npt.ArrayLike) -> FloatArray:
     return np.array([p[0], -p[1], p[2], -p[3], p[4], -p[5]])
 
 
+def cross(a: npt.ArrayLike, b: npt.ArrayLike) -> FloatArray:
+    """``np.cross(a, b)`` of (broadcast) stacks of 3-vectors along the last axis: the same
+    products and differences in the same order, so the same bits, without NumPy's overhead
+    (tens of microseconds a call, which the SQP pays several times an iteration)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    out = np.empty(np.broadcast(a, b).shape)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    np.multiply(a1, b2, out=out[..., 0])
+    out[..., 0] -= a2 * b1
+    np.multiply(a2, b0, out=out[..., 1])
+    out[..., 1] -= a0 * b2
+    np.multiply(a0, b1, out=out[..., 2])
+    out[..., 2] -= a1 * b0
+    return out
+
+
 def skew(vector: npt.ArrayLike) -> FloatArray:
     """Matrix ``[v]_x`` with ``[v]_x @ w == cross(v, w)``."""
     v = np.asarray(vector, dtype=float)

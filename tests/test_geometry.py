@@ -10,6 +10,7 @@ import pytest
 
 from capgen.geometry import (
     MIRROR_Y,
+    cross,
     mirror_axial,
     mirror_point,
     mirror_pose,
@@ -115,3 +116,17 @@ def test_yaw_frame_of_a_level_frame_keeps_its_yaw() -> None:
         # roll and pitch (away from vertical X) do not change the heading of X
         tilted = pose_to_se3([*pose[:3], pose[3], 0.5 * pose[4], pose[5]])
         assert np.allclose(yaw_frame(tilted).rotation, level.rotation, atol=1e-9)
+
+
+def test_cross_gives_numpys_bits() -> None:
+    """``cross`` replaces ``np.cross`` in the SQP: same products, same order, same bits."""
+    rng = np.random.default_rng(3)
+    for shape_a, shape_b in (((16, 2, 4, 3), (16, 2, 4, 3)), ((16, 3), (16, 3)), ((5, 3), (3,))):
+        for _ in range(20):
+            a = rng.normal(size=shape_a) * 10.0 ** rng.uniform(-8, 4)
+            b = rng.normal(size=shape_b) * 10.0 ** rng.uniform(-8, 4)
+            a[rng.random(shape_a) < 0.1] = 0.0
+            b[rng.random(shape_b) < 0.1] = -0.0
+            expected = np.cross(a, b)
+            got = cross(a, b)
+            assert got.shape == expected.shape and got.tobytes() == expected.tobytes()

@@ -28,7 +28,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 
-from capgen.geometry import FloatArray, yaw_frame
+from capgen.geometry import FloatArray, cross, yaw_frame
 from capgen.kinodynamics.centroidal_state import GRAVITY
 from capgen.kinodynamics.contacts import ContactSchedule
 from capgen.kinodynamics.friction import inscribed_pyramid_faces
@@ -195,6 +195,20 @@ class VariableLayout:
         order.extend(range(self.slack_offset, self.slack_offset + N_TERMINAL))
         return np.asarray(order, dtype=np.int_)
 
+    @functools.cached_property
+    def block_indices(self) -> tuple[npt.NDArray[np.int_], npt.NDArray[np.int_]]:
+        """Knot and contact of every force block, as two index arrays."""
+        knots = np.array([i for i, _ in self.blocks], dtype=np.int_)
+        contacts = np.array([j for _, j in self.blocks], dtype=np.int_)
+        return knots, contacts
+
+    @functools.cached_property
+    def stage_order_inverse(self) -> npt.NDArray[np.int_]:
+        """Inverse of :attr:`stage_order`: ``stage_order_inverse[stage_order] = arange(n)``."""
+        inverse = np.empty(self.n, dtype=np.int_)
+        inverse[self.stage_order] = np.arange(self.n)
+        return inverse
+
     def com(self, i: int) -> int:
         """Index of ``r_i``."""
         return 9 * i
@@ -249,22 +263,69 @@ class _Triplets:
         self.vals: list[FloatArray] = []
 
     def add(self, rows: npt.ArrayLike, cols: npt.ArrayLike, vals: npt.ArrayLike) -> None:
-        """Append entries ``(rows, cols, vals)``, broadcast against each other."""
-        r, c = np.broadcast_arrays(np.asarray(rows), np.asarray(cols))
-        self.rows.append(r.ravel())
-        self.cols.append(c.ravel())
-        self.vals.append(np.broadcast_to(np.asarray(vals, dtype=float), r.shape).ravel())
+        """Append entries ``(rows, cols, vals)``: rows and cols broadcast against each other,
+        vals to their shape (copied by assignment: NumPy's broadcast functions cost more
+        than the copy at these sizes)."""
+        r, c = np.asarray(rows), np.asarray(cols)
+        v = np.asarray(vals, dtype=float)
+        shape = np.broadcast(r, c).shape
+        out_r = np.empty(shape, dtype=r.dtype)
+        out_r[...] = r
+        out_c = np.empty(shape, dtype=c.dtype)
+        out_c[...] = c
+        out_v = np.empty(shape)
+        out_v[...] = v
+        self.rows.append(out_r.reshape(-1))
+        self.cols.append(out_c.reshape(-1))
+        self.vals.append(out_v.reshape(-1))
 
     def extend(self, other: _Triplets) -> None:
         self.rows += other.rows
         self.cols += other.cols
         self.vals += other.vals
 
+    def compact(self) -> _Triplets:
+        """The same entries, in the same order, as one chunk (cheaper to extend from)."""
+        out = _Triplets()
+        if self.rows:
+            out.rows = [np.concatenate(self.rows)]
+            out.cols = [np.concatenate(self.cols)]
+            out.vals = [np.concatenate(self.vals)]
+        return out
+
+    def arrays(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray]:
+        """``(rows, cols, vals)`` of every entry, in order."""
+        if not self.rows:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
+        return np.concatenate(self.rows), np.concatenate(self.cols), np.concatenate(self.vals)
+
     def csc(self, shape: tuple[int, int]) -> sp.csc_matrix:
-        return sp.csc_matrix(
-            (np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
-            shape=shape,
+        """The matrix, in the canonical CSC form (rows sorted in each column, duplicates
+        summed) that SciPy's COO conversion gives; built directly when no two entries share
+        a position (the usual case here: SciPy's conversion costs more than the sort)."""
+        rows, cols, vals = self.arrays()
+        n_rows, n_cols = shape
+        direct = (
+            max(n_rows, n_cols, len(vals)) < np.iinfo(np.int32).max
+            and len(vals) > 0
+            and rows.min() >= 0
+            and rows.max() < n_rows
+            and cols.min() >= 0
+            and cols.max() < n_cols
         )
+        if direct:
+            key = cols.astype(np.int64) * n_rows + rows
+            order = np.argsort(key, kind="stable")
+            key = key[order]
+            if not np.any(key[1:] == key[:-1]):
+                indptr = np.zeros(n_cols + 1, dtype=np.int32)
+                np.cumsum(np.bincount(cols, minlength=n_cols), out=indptr[1:])
+                matrix = sp.csc_matrix(
+                    (vals[order], rows[order].astype(np.int32), indptr), shape=shape
+                )
+                matrix.has_canonical_format = True
+                return matrix
+        return sp.csc_matrix((vals, (rows, cols)), shape=shape)
 
 
 class CentroidalQPBuilder:
@@ -360,7 +421,6 @@ class CentroidalQPBuilder:
         mean.add(rows_k, ang_vars[:-1], 0.5)
         mean.add(rows_k, ang_vars[1:], 0.5)
         self._ang_mean = mean.csc((3 * N, n))
-        self._S_last = S[3 * N : 3 * N + 3]
         # angular momentum rate of knots < N as the k difference (k_{i+1} - k_i) / dt, equal to
         # the linearised torque on the dynamics rows but sparse: the torque form couples every
         # force and CoM variable of a knot and made the KKT system five times denser
@@ -370,11 +430,26 @@ class CentroidalQPBuilder:
         D = diff.csc((3 * N, n))
         self._H_const = self._H_const + 2 * w.w_angular_momentum_rate * (D.T @ D)
         # --- inequality rows, constant part (friction, bounds) and terminal pattern
-        self._ineq_const, self._lo_const, self._up_const = self._constant_inequalities(
+        ineq_const, lo_const, up_const = self._constant_inequalities(
             np.asarray(angular_momentum_max, float) / mass,
             np.asarray(com_lower_in_foot, float),
             np.asarray(com_upper_in_foot, float),
         )
+        # one chunk each: every build extends from them
+        self._eq_const = self._eq_const.compact()
+        self._ineq_const = ineq_const.compact()
+        self._lo_const, self._up_const = np.concatenate(lo_const), np.concatenate(up_const)
+
+    @functools.cached_property
+    def _tracking(self) -> tuple[sp.csc_matrix, sp.csc_matrix, sp.csr_matrix]:
+        """Constant parts of the consensus cost: the CoM term's Hessian, the angular momentum
+        term's Hessian ``w_k M'M`` (``M`` the interval means of ``k``) and ``M'``."""
+        s, n = self.settings, self.layout.n
+        diag = np.zeros(n)
+        diag[self._com_vars.ravel()] = 2 * s.w_track_com
+        M = self._ang_mean
+        w_k = 2 * s.w_track_angular_momentum
+        return sp.diags(diag, format="csc"), w_k * (M.T @ M), M.T
 
     def _constant_inequalities(
         self, k_max: FloatArray, com_lower: FloatArray, com_upper: FloatArray
@@ -416,26 +491,41 @@ class CentroidalQPBuilder:
             count += 3 * N
             lows.append(np.broadcast_to(lo, (N, 3)).ravel())
             ups.append(np.broadcast_to(up, (N, 3)).ravel())
-        # CoM box above every active sole, in the sole's heading frame, elastic per knot
-        for i in knots:
-            for j in self.schedule.active_contacts(int(i)):
-                contact = self.schedule.contacts[j]
-                if not contact.end_effector.endswith("foot"):
-                    continue
-                frame = yaw_frame(contact.placement)
-                R_T = frame.rotation.T
-                offset = R_T @ frame.translation
-                com_cols = lay.com(int(i)) + ax
-                for sign, lo, up in (
-                    (1.0, com_lower + offset, _INF),
-                    (-1.0, -_INF, com_upper + offset),
-                ):
-                    rr = count + ax
-                    rows.add(rr[:, None], com_cols[None, :], R_T)
-                    rows.add(rr, lay.slack_com_box(int(i)), sign)
-                    count += 3
-                    lows.append(np.broadcast_to(lo, 3).astype(float))
-                    ups.append(np.broadcast_to(up, 3).astype(float))
+        # CoM box above every active sole, in the sole's heading frame, elastic per knot:
+        # per (knot, sole) in this order 3 rows above the lower corner, 3 below the upper one
+        contacts = self.schedule.contacts
+        boxes = [
+            (int(i), j)
+            for i in knots
+            for j in self.schedule.active_contacts(int(i))
+            if contacts[j].end_effector.endswith("foot")
+        ]
+        if boxes:
+            frames: dict[int, tuple[FloatArray, FloatArray]] = {}
+            for _, j in boxes:
+                if j not in frames:
+                    frame = yaw_frame(contacts[j].placement)
+                    R_T = frame.rotation.T
+                    frames[j] = (R_T, R_T @ frame.translation)
+            box_knots = np.array([i for i, _ in boxes])
+            R_Ts = np.stack([frames[j][0] for _, j in boxes])  # (P, 3, 3)
+            offsets = np.stack([frames[j][1] for _, j in boxes])  # (P, 3)
+            com_cols = np.array([lay.com(i) for i in box_knots])[:, None] + ax
+            box_slacks = np.array([lay.slack_com_box(i) for i in box_knots])[:, None]
+            first = count + 6 * np.arange(len(boxes))[:, None]
+            for half, sign in ((0, 1.0), (3, -1.0)):
+                rr = first + half + ax  # (P, 3)
+                rows.add(rr[:, :, None], com_cols[:, None, :], R_Ts)
+                rows.add(rr, box_slacks, sign)
+            box_lows = np.empty((len(boxes), 2, 3))
+            box_lows[:, 0] = com_lower + offsets
+            box_lows[:, 1] = -_INF
+            box_ups = np.empty((len(boxes), 2, 3))
+            box_ups[:, 0] = _INF
+            box_ups[:, 1] = com_upper + offsets
+            lows.append(box_lows.reshape(-1))
+            ups.append(box_ups.reshape(-1))
+            count += 6 * len(boxes)
         # terminal: |l_N|, |k_N|, |g + F_N| (dl), and slack positivity; dk rows are dynamic
         s0 = lay.slack_offset
         for t, cols in ((0, lay.lin(N) + ax), (1, lay.ang(N) + ax)):
@@ -483,7 +573,7 @@ class CentroidalQPBuilder:
         F_cross = _skew_batch(f_sum)  # (K, 3, 3): F x . = -(. x F)
         trip.add(self._tau_com_rows, self._tau_com_cols, F_cross)  # from -r x F
         trip.add(self._tau_com_rows, self._tau_lin_cols, 0.5 * dt * F_cross)  # from -dt/2 l x F
-        c = -np.einsum("kab,kb->ka", F_cross, r_bar) + 0.5 * dt * np.cross(l_bar, f_sum)
+        c = -np.einsum("kab,kb->ka", F_cross, r_bar) + 0.5 * dt * cross(l_bar, f_sum)
         return trip, c.ravel()
 
     def build(
@@ -501,15 +591,16 @@ class CentroidalQPBuilder:
         K, N, n = lay.n_knots, lay.n_knots - 1, lay.n
         dt = self.schedule.dt
         tau, c_tau = self._torque_map(linearization)
-        J_tau = tau.csc((3 * K, n)) if tau.rows else sp.csc_matrix((3 * K, n))
+        # the torque map's entries are distinct (row, col) pairs: split by knot as they are
+        tau_rows, tau_cols, tau_vals = tau.arrays()
+        keep = tau_rows < 3 * N
+        last = ~keep
         # equality rows: constant part plus -dt * (torque map) in the k rows of knots < N
         eq = _Triplets()
         eq.extend(self._eq_const)
         if tau.rows:
-            coo = J_tau.tocoo()
-            keep = coo.row < 3 * N
-            knot, axis = np.divmod(coo.row[keep], 3)
-            eq.add(9 + 9 * knot + 6 + axis, coo.col[keep], -dt * coo.data[keep])
+            knot, axis = np.divmod(tau_rows[keep], 3)
+            eq.add(9 + 9 * knot + 6 + axis, tau_cols[keep], -dt * tau_vals[keep])
         A = eq.csc((self.n_eq, n))
         b = self._b_const.copy()
         b[:9] = np.concatenate(
@@ -523,30 +614,31 @@ class CentroidalQPBuilder:
         # cost
         # the rate cost of knots < N sits in the constant part as k differences; the last
         # knot's torque is not tied to a k difference, so it is priced here
-        J_last, c_last_tau = J_tau[3 * N :], c_tau[3 * N :]
-        H = self._H_const + 2 * s.w_angular_momentum_rate * (J_last.T @ J_last)
-        g = self._g_const + 2 * s.w_angular_momentum_rate * (J_last.T @ c_last_tau)
+        J_last = sp.csc_matrix(
+            (tau_vals[last], (tau_rows[last] - 3 * N, tau_cols[last])), shape=(3, n)
+        )
+        c_last_tau = c_tau[3 * N :]
+        J_last_T = J_last.T
+        H = self._H_const + 2 * s.w_angular_momentum_rate * (J_last_T @ J_last)
+        g = self._g_const + 2 * s.w_angular_momentum_rate * (J_last_T @ c_last_tau)
         if reference is not None:
-            diag = np.zeros(n)
-            diag[self._com_vars.ravel()] = 2 * s.w_track_com
-            M = self._ang_mean  # interval means of k
+            track_com, track_k, M_T = self._tracking
             w_k = 2 * s.w_track_angular_momentum
-            H = H + sp.diags(diag, format="csc") + w_k * (M.T @ M)
+            H = H + track_com + track_k
             g = g.copy()
             g[self._com_vars.ravel()] -= 2 * s.w_track_com * reference.com.ravel()
-            g -= w_k * (M.T @ (reference.angular_momentum[1:].ravel() / mass))
+            g -= w_k * (M_T @ (reference.angular_momentum[1:].ravel() / mass))
         # inequalities: constant rows, terminal dk rows, trust region
         ineq = _Triplets()
         ineq.extend(self._ineq_const)
-        lows, ups = list(self._lo_const), list(self._up_const)
+        lows, ups = [self._lo_const], [self._up_const]
         count = self._n_ineq_const
         ax = np.arange(3)
         s_dk = lay.slack_offset + 9 + ax
-        last_rows = J_tau[3 * N : 3 * N + 3].tocoo() if tau.rows else None
         c_last = c_tau[3 * N : 3 * N + 3]
         for sign, lo, up in ((-1.0, np.full(3, -_INF), -c_last), (1.0, -c_last, np.full(3, _INF))):
-            if last_rows is not None:
-                ineq.add(count + last_rows.row, last_rows.col, last_rows.data)
+            if tau.rows:
+                ineq.add(count + tau_rows[last] - 3 * N, tau_cols[last], tau_vals[last])
             ineq.add(count + ax, s_dk, sign)
             count += 3
             lows.append(lo)

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import piqp
 import proxsuite
 import scipy.sparse as sp
@@ -116,7 +117,9 @@ class QPWorkspace:
         # KKT solver, which solved all 212 QPs of two samples of one-step problems in <= 37
         # iterations; the condensed KKT in the natural order and ProxSuite (~1 s) come after.
         order = qp.layout.stage_order
-        H, g, A, C = qp.H[order][:, order], qp.g[order], qp.A[:, order], qp.C[:, order]
+        inverse = qp.layout.stage_order_inverse
+        H = _permuted_csc(qp.H, order, inverse)
+        g, A, C = qp.g[order], _permuted_csc(qp.A, order), _permuted_csc(qp.C, order)
         status = "not_run"
         for kkt, max_iter in (
             (piqp.KKTSolver.sparse_ldlt, 50),
@@ -174,6 +177,36 @@ class QPWorkspace:
         return x, ("solved" if status == _SOLVED else str(status.name))
 
 
+def _permuted_csc(
+    M: sp.csc_matrix,
+    order: npt.NDArray[np.int_],
+    inverse: npt.NDArray[np.int_] | None = None,
+) -> sp.csc_matrix:
+    """``M[:, order]``, or ``M[order][:, order]`` given ``inverse`` (``inverse[order] =
+    arange``), as the same canonical CSC arrays that SciPy's fancy indexing gives (columns
+    gathered, row indices sorted within each column) without its overhead."""
+    if not M.has_canonical_format:  # duplicates or unsorted rows: SciPy's own result
+        return M[order][:, order] if inverse is not None else M[:, order]
+    start = M.indptr[order]
+    counts = M.indptr[1:][order] - start
+    indptr = np.zeros(len(order) + 1, dtype=M.indptr.dtype)
+    np.cumsum(counts, out=indptr[1:])
+    # position in M of every entry of the permuted matrix, column after column
+    source = np.arange(int(indptr[-1])) + np.repeat(start - indptr[:-1], counts)
+    rows = M.indices[source]
+    if inverse is not None:
+        rows = inverse[rows]
+        column = np.repeat(np.arange(len(order), dtype=np.int64), counts)
+        sorted_ = np.argsort(column * M.shape[0] + rows)  # keys are unique: any sort
+        source, rows = source[sorted_], rows[sorted_]
+    permuted = sp.csc_matrix(
+        (M.data[source], rows.astype(M.indices.dtype, copy=False), indptr),
+        shape=(M.shape[0], len(order)),
+    )
+    permuted.has_canonical_format = True
+    return permuted
+
+
 def _violation(qp: CentroidalQP, z: FloatArray) -> float:
     """Largest violation of the QP's equality and inequality rows (mass-normalised)."""
     cz = qp.C @ z
@@ -193,8 +226,8 @@ def _trajectory(
     lay = qp.layout
     corners = corner_positions(schedule)
     forces = np.zeros((lay.n_knots, len(schedule.contacts), 4, 3))
-    for b, (i, j) in enumerate(lay.blocks):
-        forces[i, j] = z[lay.force(b) : lay.force(b) + 12].reshape(4, 3)
+    knots, contacts = lay.block_indices
+    forces[knots, contacts] = z[lay.force_offset : lay.slack_offset].reshape(-1, 4, 3)
     states = z[: lay.force_offset].reshape(lay.n_knots, 9)
     traj = CentroidalTrajectory(
         times=schedule.times,

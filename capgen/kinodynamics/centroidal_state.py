@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from capgen.geometry import FloatArray
+from capgen.geometry import FloatArray, cross
 
 #: Gravity in the world [m/s^2].
 GRAVITY: FloatArray = np.array([0.0, 0.0, -9.81])
@@ -57,6 +57,6 @@ class CentroidalTrajectory:
         held over the interval: ``sum_c (p_c - r_i) x f_c - (dt/2 l_i/m + dt^2/6 g) x F_i``,
         so that ``k_{i+1} = k_i + dt * torque_i`` (the last row is the rate at the end)."""
         levers = self.corners[None, :, :, :] - self.com[:, None, None, :]
-        corner_torque = np.cross(levers, self.forces).sum(axis=(1, 2))
+        corner_torque = cross(levers, self.forces).sum(axis=(1, 2))
         drift = 0.5 * self.dt * self.linear_momentum / self.mass + self.dt**2 / 6.0 * GRAVITY
-        return np.asarray(corner_torque - np.cross(drift, self.forces.sum(axis=(1, 2))))
+        return np.asarray(corner_torque - cross(drift, self.forces.sum(axis=(1, 2))))

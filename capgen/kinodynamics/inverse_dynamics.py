@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,13 +84,16 @@ def joint_torques(
     schedule: ContactSchedule,
     whole_body: WholeBodyTrajectory,
     centroidal: CentroidalTrajectory,
+    maps: Sequence[TorqueMap] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Generalised forces ``tau = RNEA(q, v, a) - sum_c J_c' f_c`` at knots ``0..N-1``.
 
     Returns the joint torques (N, nv - 6) [N m] and the floating-base residual (N, 6) [N, N m],
-    which is zero only for a motion that is dynamically consistent with the forces.
+    which is zero only for a motion that is dynamically consistent with the forces. ``maps``:
+    ``torque_maps(robot, schedule, whole_body)`` when the caller has them already.
     """
-    maps = torque_maps(robot, schedule, whole_body)
+    if maps is None:
+        maps = torque_maps(robot, schedule, whole_body)
     torques = np.empty((len(maps), robot.nv - 6))
     base = np.empty((len(maps), 6))
     for m in maps:

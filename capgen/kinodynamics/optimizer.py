@@ -11,6 +11,8 @@ consensus reached.
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,8 +28,8 @@ from capgen.kinodynamics.centroidal_problem import (
 )
 from capgen.kinodynamics.centroidal_qp import CentroidalSolution, QPWorkspace, solve_centroidal
 from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
-from capgen.kinodynamics.contacts import ContactSchedule
-from capgen.kinodynamics.inverse_dynamics import joint_torques, torque_maps
+from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
+from capgen.kinodynamics.inverse_dynamics import TorqueMap, joint_torques, torque_maps
 from capgen.kinodynamics.whole_body import (
     InitialState,
     KinematicsSettings,
@@ -170,6 +172,8 @@ class _Run:
     dyn: CentroidalSolution | None = None
     kin: WholeBodyTrajectory | None = None
     torques: FloatArray | None = None
+    #: the torque maps of ``kin`` (the torque rows' linearisation, which the verdict reuses)
+    kin_maps: list[TorqueMap] | None = None
 
     def result(self, feasible: bool, reason: str) -> KinoDynamicResult:
         keep = self.keep_trajectories
@@ -188,30 +192,83 @@ class _Run:
         return self.result(False, reason)
 
 
+#: Fits the optimiser keeps (least recently used dropped): a one-step label fits the same
+#: initial state and the same static touch-down pose for each of its touch-down times.
+FIT_CACHE_SIZE = 8
+
+
+def _exact(values: object) -> tuple[str, tuple[int, ...], bytes]:
+    """Key of an array's exact values (bytes, so that -0.0 and 0.0 or NaNs never mix)."""
+    a = np.asarray(values, dtype=np.float64)
+    return a.dtype.str, a.shape, a.tobytes()
+
+
+def _state_key(state: CentroidalState) -> tuple[Hashable, ...]:
+    return (_exact(state.com), _exact(state.linear_momentum), _exact(state.angular_momentum))
+
+
+def _read_only(init: InitialState) -> InitialState:
+    """``init`` with arrays that cannot be changed in place (it is shared from the cache)."""
+    q, v = np.array(init.q), np.array(init.v)
+    q.flags.writeable = False
+    v.flags.writeable = False
+    return InitialState(q, v, init.contact_error, init.com_error, init.momentum_error)
+
+
 class KinoDynamicOptimizer:
-    """Kino-dynamic optimiser of one robot; holds the QP workspace of its worker."""
+    """Kino-dynamic optimiser of one robot; holds the QP workspace of its worker.
+
+    Whole-body fits (initial state, static touch-down poses) are cached on their exact
+    inputs (``FIT_CACHE_SIZE`` of them): a fit is a pure function of its inputs, so a cache hit
+    returns what the fit would, and a result never depends on what ran before. The fitted
+    arrays are read-only.
+    """
 
     def __init__(self, robot: RobotModel, settings: KinoDynamicSettings | None = None) -> None:
         self.robot = robot
         self.settings = settings or KinoDynamicSettings()
         self.workspace = QPWorkspace(self.settings.qp_backend)
+        self._fits: OrderedDict[Hashable, InitialState] = OrderedDict()
+
+    def _cached_fit(self, key: Hashable, fit: Callable[[], InitialState]) -> InitialState:
+        """``fit()``, or the result of an earlier call with the same ``key``."""
+        init = self._fits.get(key)
+        if init is None:
+            init = _read_only(fit())
+            self._fits[key] = init
+            while len(self._fits) > FIT_CACHE_SIZE:
+                self._fits.popitem(last=False)
+        else:
+            self._fits.move_to_end(key)
+        return init
 
     def initial_state(self, schedule: ContactSchedule, state: CentroidalState) -> InitialState:
         """Fit ``(q0, v0)``: held contacts at ``t = 0`` on their poses, CoM and momenta matched,
-        free end-effectors at their reference placement relative to the first held sole."""
+        free end-effectors at their reference placement relative to the first held sole
+        (arrays read-only)."""
         held = [c for c in schedule.contacts if c.is_active(0.0)]
         feet = [c for c in held if c.end_effector.endswith("foot")] or held
         free = [n for n in self.robot.end_effectors if n not in {c.end_effector for c in held}]
-        targets = free_end_effector_targets(self.robot, feet[0], free)
-        q_guess = reference_configuration_on(self.robot, feet[0])
-        return fit_initial_state(
-            self.robot,
-            {c.end_effector: c.placement for c in held},
-            targets,
-            state,
-            q_guess,
+        key = (
+            "initial",
+            tuple((c.end_effector, _exact(c.pose)) for c in held),
+            (feet[0].end_effector, _exact(feet[0].pose)),
+            tuple(free),
+            _state_key(state),
             self.settings.kinematics,
         )
+
+        def fit() -> InitialState:
+            return fit_initial_state(
+                self.robot,
+                {c.end_effector: c.placement for c in held},
+                free_end_effector_targets(self.robot, feet[0], free),
+                state,
+                reference_configuration_on(self.robot, feet[0]),
+                self.settings.kinematics,
+            )
+
+        return self._cached_fit(key, fit)
 
     def optimize(
         self,
@@ -317,7 +374,7 @@ class KinoDynamicOptimizer:
                 return "dynamics_infeasible"
             kin = track_centroidal(robot, schedule, dyn.trajectory, init, swings, s.kinematics)
             run.timings["kinematics"] += time.perf_counter() - t2
-            run.kin = kin
+            run.kin, run.kin_maps = kin, None
             if kin.knot_failure is not None or not np.isfinite(kin.contact_error):
                 run.residuals["contact_error"] = kin.contact_error
                 run.residuals["knot_failure_drift"] = kin.knot_failure_drift
@@ -329,10 +386,10 @@ class KinoDynamicOptimizer:
             _consensus_residuals(run.residuals, dyn.trajectory, kin, robot.mass)
             reference = CentroidalReference(kin.com, kin.angular_momentum)
             if s.torque_constraints:
+                run.kin_maps = torque_maps(robot, schedule, kin)
                 torque_rows, worst_torque = _torque_rows(
                     robot,
-                    schedule,
-                    kin,
+                    run.kin_maps,
                     dyn.trajectory,
                     s.torque_row_threshold,
                     s.torque_row_margin,
@@ -371,7 +428,7 @@ class KinoDynamicOptimizer:
             return run.reject("no_consensus")
         if s.check_torques:
             t3 = time.perf_counter()
-            torques, base = joint_torques(robot, schedule, kin, dyn.trajectory)
+            torques, base = joint_torques(robot, schedule, kin, dyn.trajectory, run.kin_maps)
             run.timings["torques"] = time.perf_counter() - t3
             ratio = float(np.max(np.abs(torques) / robot.tau_max[None, :]))
             run.residuals["torque_ratio"] = ratio
@@ -404,12 +461,22 @@ class KinoDynamicOptimizer:
         for c in schedule.contacts:
             if c.t_start <= 1e-9:
                 continue
-            held = {
-                h.end_effector: h.placement for h in schedule.contacts if h.is_active(c.t_start)
-            }
-            static = fit_initial_state(
-                robot, held, {}, state, init.q, self.settings.kinematics, com_weight=1e-2
+            contacts = [h for h in schedule.contacts if h.is_active(c.t_start)]
+            key = (
+                "static",
+                tuple((h.end_effector, _exact(h.pose)) for h in contacts),
+                _state_key(state),
+                _exact(init.q),
+                self.settings.kinematics,
             )
+
+            def fit(contacts: list[ContactPhase] = contacts) -> InitialState:
+                held = {h.end_effector: h.placement for h in contacts}
+                return fit_initial_state(
+                    robot, held, {}, state, init.q, self.settings.kinematics, com_weight=1e-2
+                )
+
+            static = self._cached_fit(key, fit)
             if not static.contact_error <= self.settings.tol_touchdown:
                 return None
             is_foot = c.end_effector.endswith("foot")
@@ -433,18 +500,17 @@ class KinoDynamicOptimizer:
 
 def _torque_rows(
     robot: RobotModel,
-    schedule: ContactSchedule,
-    kin: WholeBodyTrajectory,
+    maps: list[TorqueMap],
     dyn: CentroidalTrajectory,
     threshold: float,
     margin: float,
 ) -> tuple[list[TorqueRows], float]:
     """Linearised torque limits (the paper's) of the joints whose torque along the current
-    motion exceeds ``threshold`` of its limit, knot by knot, held within ``margin`` of it;
-    and the largest torque of the current motion over its limit [-]."""
+    motion (its torque ``maps``) exceeds ``threshold`` of its limit, knot by knot, held within
+    ``margin`` of it; and the largest torque of the current motion over its limit [-]."""
     rows = []
     worst = 0.0
-    for m in torque_maps(robot, schedule, kin):
+    for m in maps:
         ratio = np.abs(m.bias - m.G @ m.forces(dyn)) / robot.tau_max
         worst = max(worst, float(np.max(ratio)))
         selected = np.nonzero(ratio > threshold)[0]

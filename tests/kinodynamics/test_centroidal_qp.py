@@ -6,16 +6,25 @@ import math
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from capgen.errors import ProblemError
 from capgen.geometry import rotation_from_rpy
 from capgen.kinodynamics.centroidal_problem import (
     GRAVITY,
+    CentroidalReference,
     CentroidalSettings,
+    Linearization,
     VariableLayout,
+    _Triplets,
     build_centroidal_qp,
 )
-from capgen.kinodynamics.centroidal_qp import QP_BACKENDS, QPWorkspace, solve_centroidal
+from capgen.kinodynamics.centroidal_qp import (
+    QP_BACKENDS,
+    QPWorkspace,
+    _permuted_csc,
+    solve_centroidal,
+)
 from capgen.kinodynamics.centroidal_state import CentroidalState
 from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
 
@@ -125,3 +134,53 @@ def test_backends_agree_on_a_capturable_push() -> None:
     b = _solve(_one_foot(), [0, 0, 0.88], [0.3 * MASS, 0.1 * MASS, 0], "proxsuite")
     assert a.at_rest and b.at_rest
     assert np.allclose(a.trajectory.com, b.trajectory.com, atol=2e-3)
+
+
+def _same_csc(a: sp.csc_matrix, b: sp.csc_matrix) -> bool:
+    return (
+        a.shape == b.shape
+        and a.indptr.dtype == b.indptr.dtype
+        and a.indices.dtype == b.indices.dtype
+        and np.array_equal(a.indptr, b.indptr)
+        and np.array_equal(a.indices, b.indices)
+        and a.data.tobytes() == b.data.tobytes()
+    )
+
+
+def test_fast_sparse_assembly_and_permutation_give_scipys_arrays() -> None:
+    """The QP handed to PIQP is the one SciPy's COO conversion and fancy indexing would give,
+    array for array: a one-step QP with torque terms, tracking and a trust region."""
+    stance = ContactPhase("left_foot", (0, 0.1, 0, 0, 0, 0), 0.0, math.inf, 0.1, 0.065)
+    step = ContactPhase("right_foot", (0.2, -0.2, 0.05, 0.1, 0, 0.2), 0.4, math.inf, 0.1, 0.065)
+    schedule = ContactSchedule((stance, step), 1.4, 0.1)
+    rng = np.random.default_rng(0)
+    K = schedule.n_intervals + 1
+    lin = Linearization(
+        com=np.array([0.0, 0.0, 0.88]) + 0.05 * rng.normal(size=(K, 3)),
+        linear_momentum=0.3 * rng.normal(size=(K, 3)),
+        forces=rng.normal(size=(K, 2, 4, 3)) + np.array([0.0, 0.0, 2.5]),
+    )
+    reference = CentroidalReference(
+        0.88 + 0.01 * rng.normal(size=(K, 3)), 0.5 * rng.normal(size=(K, 3))
+    )
+    settings = CentroidalSettings()
+    args = (schedule, MASS, np.array([0, 0, 0.88]), np.array([9.0, 0, 0]), np.zeros(3))
+    bounds = (K_MAX, COM_LOW, COM_HIGH, settings)
+    for qp in (
+        build_centroidal_qp(*args, *bounds),
+        build_centroidal_qp(*args, *bounds, linearization=lin, reference=reference),
+    ):
+        order = qp.layout.stage_order
+        inverse = qp.layout.stage_order_inverse
+        assert np.array_equal(order[inverse], np.arange(qp.layout.n))
+        assert _same_csc(_permuted_csc(qp.H, order, inverse), qp.H[order][:, order])
+        assert _same_csc(_permuted_csc(qp.A, order), qp.A[:, order])
+        assert _same_csc(_permuted_csc(qp.C, order), qp.C[:, order])
+    # COO triplets: distinct positions take the direct path, repeated ones SciPy's
+    for rows, cols in (([3, 0, 2, 0], [1, 1, 0, 2]), ([3, 0, 3, 0], [1, 1, 1, 2])):
+        trip = _Triplets()
+        trip.add(np.array(rows), np.array(cols), np.array([0.5, -0.0, 1e-17, 3.0]))
+        expected = sp.csc_matrix(
+            (np.array([0.5, -0.0, 1e-17, 3.0]), (np.array(rows), np.array(cols))), shape=(4, 3)
+        )
+        assert _same_csc(trip.csc((4, 3)), expected)

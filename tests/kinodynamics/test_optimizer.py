@@ -242,3 +242,30 @@ def test_a_given_initial_state_off_its_contact_is_rejected(
     assert result.residuals["initial_contact"] > 0.02
     ok = optimizer.optimize(schedule, q0=fitted.q, v0=fitted.v, keep_trajectories=False)
     assert ok.feasible, ok.reason
+
+
+def test_fits_are_cached_read_only_and_those_of_a_fresh_optimizer(
+    talos: RobotModel, one_step_foot: tuple[ContactSchedule, KinoDynamicResult]
+) -> None:
+    """The initial and static fits are cached on their exact inputs: a repeated run gets the
+    same (read-only) fit, and the outcome of a fresh optimiser."""
+    schedule, first = one_step_foot
+    optimizer = KinoDynamicOptimizer(talos)
+    state = _state(COM, [0.0, -0.5 * talos.mass, 0.0])
+    init = optimizer.initial_state(schedule, state)
+    assert optimizer.initial_state(schedule, state) is init
+    assert not init.q.flags.writeable and not init.v.flags.writeable
+    with pytest.raises(ValueError):
+        init.q[0] = 1.0
+    again = optimizer.optimize(schedule, state)
+    assert (again.feasible, again.reason, again.iterations) == (
+        first.feasible,
+        first.reason,
+        first.iterations,
+    )
+    for key, value in first.residuals.items():
+        assert again.residuals[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    # another state is another fit
+    shifted = _state(COM + np.array([0.01, 0.0, 0.0]), [0.0, 0.0, 0.0])
+    other = optimizer.initial_state(schedule, shifted)
+    assert other is not init and not np.array_equal(other.q, init.q)
