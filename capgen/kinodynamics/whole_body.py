@@ -128,7 +128,9 @@ class WholeBodyTrajectory:
         joint_velocity_ratio: Largest joint speed along the motion (knots 1..N) over its
             limit ``RobotModel.v_max`` [-].
         knot_failure: ``None``, or ``solver:<ProxSuite status>`` of a knot QP that failed
-            (the tracking stops there; the errors are ``inf``).
+            (the tracking stops there; the errors are ``inf``). A knot whose hard rows cannot
+            be met within the joint bounds is not a failure: its rows are met as closely as
+            the bounds allow, and the contact and touch-down errors measure the miss.
         knot_failure_drift: Then the largest miss of its hard rows (held contacts and a
             palm's touch-down pose) over that knot [m, rad] with the step within the joint
             bounds that comes closest to meeting them (bounded least squares; an upper bound
@@ -506,22 +508,31 @@ class _KnotFailure:
     drift: float
 
 
-def _failure_of(
-    status: str, A: FloatArray, b: FloatArray, lower: FloatArray, upper: FloatArray, dt: float
-) -> _KnotFailure:
-    """Measure a failed knot QP by its hard rows, not by the solver's word: the step within
-    the bounds that comes closest to ``A dv = b`` (bounded least squares) leaves the held
-    contacts drifting ``|A dv - b|_inf dt`` [m, rad] over the knot."""
-    if A.shape[0] == 0:
-        return _KnotFailure(f"solver:{status}", 0.0)
+def _closest_step(
+    A: FloatArray, b: FloatArray, lower: FloatArray, upper: FloatArray
+) -> FloatArray | None:
+    """The step within the bounds that comes closest to ``A dv = b`` (bounded least
+    squares), or ``None`` when that fit does not converge."""
     finite_lower = np.where(lower <= -_BIG, -np.inf, lower)
     finite_upper = np.where(upper >= _BIG, np.inf, upper)
     # lsq_linear wants lower < upper: a joint pinned at one value gets a 1e-12 rad/s slot
     finite_upper = np.maximum(finite_upper, finite_lower + 1e-12)
     fit = lsq_linear(A, b, bounds=(finite_lower, finite_upper), method="bvls", tol=1e-12)
-    if fit.status < 1:  # not converged: no claim either way
+    return np.asarray(fit.x) if fit.status >= 1 else None
+
+
+def _failure_of(
+    status: str, A: FloatArray, b: FloatArray, lower: FloatArray, upper: FloatArray, dt: float
+) -> _KnotFailure:
+    """Measure a failed knot QP by its hard rows, not by the solver's word: the closest
+    step within the bounds (:func:`_closest_step`) misses them by ``|A dv - b|_inf dt``
+    [m, rad] over the knot (NaN when that fit did not converge: no claim either way)."""
+    if A.shape[0] == 0:
+        return _KnotFailure(f"solver:{status}", 0.0)
+    closest = _closest_step(A, b, lower, upper)
+    if closest is None:
         return _KnotFailure(f"solver:{status}", float("nan"))
-    drift = float(np.max(np.abs(A @ fit.x - b))) * dt
+    drift = float(np.max(np.abs(A @ closest - b))) * dt
     return _KnotFailure(f"solver:{status}", drift)
 
 
@@ -602,6 +613,16 @@ def _knot_correction(
     dv, status = qp.solve(H, g, A, b, dv_lower, dv_upper)
     if status == "solved":
         return dv
+    if A.shape[0]:
+        closest = _closest_step(A, b, dv_lower, dv_upper)
+        if closest is not None and float(np.max(np.abs(A @ closest - b))) * dt > 1e-9:
+            # The hard rows cannot be met within the joint bounds (a palm that cannot reach
+            # its touch-down pose in time at its joints' speed limits): meet them as closely
+            # as the bounds allow, and let the motion's contact and touch-down checks judge
+            # the miss they measure on the configurations.
+            dv, status = qp.solve(H, g, A, A @ closest, dv_lower, dv_upper)
+            if status == "solved":
+                return dv
     return _failure_of(status, A, b, dv_lower, dv_upper, dt)
 
 

@@ -298,3 +298,30 @@ def test_a_torque_just_over_its_limit_is_iterated_on_not_rejected(
     assert rejected.reason == "torque_limit" and rejected.residuals["torque_ratio"] > 1.0
     assert iterated.captured is True and iterated.iterations > 3
     assert iterated.residuals["torque_ratio"] <= 1.0
+
+
+def test_a_palm_that_cannot_meet_its_pose_in_time_is_judged_on_the_miss(
+    labeler: CaptureLabeler,
+) -> None:
+    """A sampled palm problem (test set, seed 1000, sample 00000-0001) whose arm cannot put
+    the palm exactly on its pose by 0.2 s at its joints' speed limits: the knot's hard rows are
+    met as closely as the bounds allow (3.4 mm short), the motion goes on and its checks decide.
+    Labeler v3.1 stopped there and left the label undecided (``captured`` null), as it did
+    190 of 5,000 palm labels."""
+    problem = {
+        "motion": "one_step_palm_same",
+        "stance_foot": "left",
+        "stance_foot_pose": [
+            0.703992268101389, -0.15236021074885242, -0.15616679792989177,
+            0.1303897852015792, -0.12784305143691285, 2.588258475025494,
+        ],
+        "com_position": [0.6316533177649084, -0.11925528816376971, 0.5687690881369951],
+        "linear_momentum": [4.900442405259201, 1.580075394666134, 1.5472634568098615],
+        "capture_pose": [
+            0.41038182927469696, -0.46846729691380107, 0.7091250857436713,
+            0.0, 1.5334264569651963, 1.3719048322638163,
+        ],
+    }  # fmt: skip
+    res = labeler.label(problem)
+    assert res.captured is False
+    assert "solver_failed" not in {reason for _, reason in res.attempts}
