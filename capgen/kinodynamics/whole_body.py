@@ -529,11 +529,16 @@ def _failure_of(
     [m, rad] over the knot (NaN when that fit did not converge: no claim either way)."""
     if A.shape[0] == 0:
         return _KnotFailure(f"solver:{status}", 0.0)
-    closest = _closest_step(A, b, lower, upper)
+    return _failure_from(status, A, b, _closest_step(A, b, lower, upper), dt)
+
+
+def _failure_from(
+    status: str, A: FloatArray, b: FloatArray, closest: FloatArray | None, dt: float
+) -> _KnotFailure:
+    """:func:`_failure_of` with the closest step already computed (``None``: not converged)."""
     if closest is None:
         return _KnotFailure(f"solver:{status}", float("nan"))
-    drift = float(np.max(np.abs(A @ closest - b))) * dt
-    return _KnotFailure(f"solver:{status}", drift)
+    return _KnotFailure(f"solver:{status}", float(np.max(np.abs(A @ closest - b))) * dt)
 
 
 def _knot_correction(
@@ -613,17 +618,20 @@ def _knot_correction(
     dv, status = qp.solve(H, g, A, b, dv_lower, dv_upper)
     if status == "solved":
         return dv
-    if A.shape[0]:
-        closest = _closest_step(A, b, dv_lower, dv_upper)
-        if closest is not None and float(np.max(np.abs(A @ closest - b))) * dt > 1e-9:
-            # The hard rows cannot be met within the joint bounds (a palm that cannot reach
-            # its touch-down pose in time at its joints' speed limits): meet them as closely
-            # as the bounds allow, and let the motion's contact and touch-down checks judge
-            # the miss they measure on the configurations.
-            dv, status = qp.solve(H, g, A, A @ closest, dv_lower, dv_upper)
-            if status == "solved":
-                return dv
-    return _failure_of(status, A, b, dv_lower, dv_upper, dt)
+    if A.shape[0] == 0:
+        return _KnotFailure(f"solver:{status}", 0.0)
+    closest = _closest_step(A, b, dv_lower, dv_upper)
+    failure = _failure_from(status, A, b, closest, dt)
+    if closest is not None and failure.drift > 1e-9:
+        # The hard rows cannot be met within the joint bounds (a palm that cannot reach its
+        # touch-down pose in time at its joints' speed limits): meet them as closely as the
+        # bounds allow, and let the motion's contact and touch-down checks judge the miss
+        # they measure on the configurations.
+        dv, status = qp.solve(H, g, A, A @ closest, dv_lower, dv_upper)
+        if status == "solved":
+            return dv
+        failure = _failure_from(status, A, b, closest, dt)
+    return failure
 
 
 def _failed(
