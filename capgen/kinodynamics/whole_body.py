@@ -376,6 +376,12 @@ class _VelocityQP:
         return x, str(status.name)
 
 
+def _with_infinite_bounds(lower: FloatArray, upper: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """ProxSuite's +-``_BIG`` (an unbounded coordinate) as the +-inf that PIQP and SciPy
+    expect (with +-1e20 PIQP ran to its iteration limit)."""
+    return np.where(lower <= -_BIG, -np.inf, lower), np.where(upper >= _BIG, np.inf, upper)
+
+
 def _solve_dense_interior_point(
     H: FloatArray,
     g: FloatArray,
@@ -398,8 +404,7 @@ def _solve_dense_interior_point(
         None,
         None,
         None,
-        np.where(lower <= -_BIG, -np.inf, lower),
-        np.where(upper >= _BIG, np.inf, upper),
+        *_with_infinite_bounds(lower, upper),
     )
     status = solver.solve()
     x = np.array(solver.result.x)
@@ -513,11 +518,10 @@ def _closest_step(
 ) -> FloatArray | None:
     """The step within the bounds that comes closest to ``A dv = b`` (bounded least
     squares), or ``None`` when that fit does not converge."""
-    finite_lower = np.where(lower <= -_BIG, -np.inf, lower)
-    finite_upper = np.where(upper >= _BIG, np.inf, upper)
+    lower, upper = _with_infinite_bounds(lower, upper)
     # lsq_linear wants lower < upper: a joint pinned at one value gets a 1e-12 rad/s slot
-    finite_upper = np.maximum(finite_upper, finite_lower + 1e-12)
-    fit = lsq_linear(A, b, bounds=(finite_lower, finite_upper), method="bvls", tol=1e-12)
+    upper = np.maximum(upper, lower + 1e-12)
+    fit = lsq_linear(A, b, bounds=(lower, upper), method="bvls", tol=1e-12)
     return np.asarray(fit.x) if fit.status >= 1 else None
 
 
