@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -11,8 +12,10 @@ import pinocchio as pin
 from capgen.geometry import FloatArray, skew
 from capgen.kinodynamics.centroidal_state import CentroidalTrajectory
 from capgen.kinodynamics.contacts import ContactSchedule
-from capgen.kinodynamics.whole_body import WholeBodyTrajectory
 from capgen.robot.robot_model import RobotModel
+
+if TYPE_CHECKING:  # whole_body linearises these torques in its knot QPs: no import cycle
+    from capgen.kinodynamics.whole_body import WholeBodyTrajectory
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,66 @@ class TorqueMap:
         return np.concatenate([centroidal.forces[i, j].reshape(-1) for i, j in self.blocks])
 
 
+def knot_motion(
+    knot: int, v_now: FloatArray, v_next: FloatArray, dt: float
+) -> tuple[FloatArray, FloatArray, float]:
+    """Velocity, acceleration and its time step ``dt_a`` of the motion at a knot, timed as
+    the dynamics is (see :func:`torque_maps`): ``a = (v_next - v_now) / dt_a`` with
+    ``dt_a = dt``, or ``dt / 2`` at knot 0, and the velocity ``(v_now + v_next) / 2``."""
+    dt_a = 0.5 * dt if knot == 0 else dt
+    return 0.5 * (v_now + v_next), (v_next - v_now) / dt_a, dt_a
+
+
+def knot_torque_map(
+    robot: RobotModel,
+    schedule: ContactSchedule,
+    knot: int,
+    q: FloatArray,
+    v_now: FloatArray,
+    v_next: FloatArray,
+) -> TorqueMap:
+    """Torque map of one knot at ``q`` with the knot velocities ``v_now`` (``v_i``) and
+    ``v_next`` (``v_{i+1}``), timed as :func:`torque_maps` says; leaves ``robot.data`` with
+    the joint Jacobians and frame placements of ``q``."""
+    model, data = robot.model, robot.data
+    v, a, _ = knot_motion(knot, v_now, v_next, schedule.dt)
+    if knot == 0:
+        weighted = [(0, j, 1.0) for j in schedule.active_contacts(0)]
+    else:
+        weighted = [(knot - 1, j, 0.5) for j in schedule.active_contacts(knot - 1)]
+        weighted += [(knot, j, 0.5) for j in schedule.active_contacts(knot)]
+    bias = np.array(pin.rnea(model, data, q, v, a))
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    columns = []
+    for _, j, weight in weighted:
+        contact = schedule.contacts[j]
+        fid = robot.end_effectors[contact.end_effector].frame_id
+        J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        origin = data.oMf[fid].translation
+        for corner in contact.corners_in_world():
+            # the wrench of a force f at the corner, about the frame origin: [f; d x f]
+            columns.append(weight * (J[:3].T + J[3:].T @ skew(corner - origin)))
+    G = np.hstack(columns) if columns else np.zeros((robot.nv, 0))
+    blocks = tuple((k, j) for k, j, _ in weighted)
+    return TorqueMap(knot, blocks, bias[6:], G[6:], bias[:6], G[:6])
+
+
+def knot_torque_velocity_gain(
+    robot: RobotModel,
+    knot: int,
+    q: FloatArray,
+    v_now: FloatArray,
+    v_next: FloatArray,
+    dt: float,
+) -> FloatArray:
+    """``d tau / d v_next`` (nv, nv) of a knot's RNEA torque (the forces do not depend on
+    the velocities): ``M(q) / dt_a + (d RNEA / d v) / 2``, exact at ``v_next``."""
+    v, a, dt_a = knot_motion(knot, v_now, v_next, dt)
+    _, dtau_dv, dtau_da = pin.computeRNEADerivatives(robot.model, robot.data, q, v, a)
+    return np.asarray(dtau_da) / dt_a + 0.5 * np.asarray(dtau_dv)
+
+
 def torque_maps(
     robot: RobotModel, schedule: ContactSchedule, whole_body: WholeBodyTrajectory
 ) -> list[TorqueMap]:
@@ -46,37 +109,13 @@ def torque_maps(
     ``(v_{i+1} - v_i) / dt`` with the velocity ``(v_i + v_{i+1}) / 2`` and the mean force
     ``(F_{i-1} + F_i) / 2``; at knot 0 the initial velocity ``v_0`` reaches the mean ``v_1``
     in half an interval under ``F_0``. The map is RNEA at ``q_i`` minus the Jacobian transpose
-    of every corner point.
+    of every corner point (:func:`knot_torque_map`).
     """
-    model, data = robot.model, robot.data
-    dt = schedule.dt
-    maps = []
-    corners = [c.corners_in_world() for c in schedule.contacts]
     vs = whole_body.v
-    for i in range(schedule.n_intervals):
-        q = whole_body.q[i]
-        if i == 0:
-            v, a = 0.5 * (vs[0] + vs[1]), (vs[1] - vs[0]) / (0.5 * dt)
-            weighted = [(0, j, 1.0) for j in schedule.active_contacts(0)]
-        else:
-            v, a = 0.5 * (vs[i] + vs[i + 1]), (vs[i + 1] - vs[i]) / dt
-            weighted = [(i - 1, j, 0.5) for j in schedule.active_contacts(i - 1)]
-            weighted += [(i, j, 0.5) for j in schedule.active_contacts(i)]
-        bias = np.array(pin.rnea(model, data, q, v, a))
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        columns = []
-        for _, j, weight in weighted:
-            fid = robot.end_effectors[schedule.contacts[j].end_effector].frame_id
-            J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            origin = data.oMf[fid].translation
-            for corner in corners[j]:
-                # the wrench of a force f at the corner, about the frame origin: [f; d x f]
-                columns.append(weight * (J[:3].T + J[3:].T @ skew(corner - origin)))
-        G = np.hstack(columns) if columns else np.zeros((robot.nv, 0))
-        blocks = tuple((k, j) for k, j, _ in weighted)
-        maps.append(TorqueMap(i, blocks, bias[6:], G[6:], bias[:6], G[:6]))
-    return maps
+    return [
+        knot_torque_map(robot, schedule, i, whole_body.q[i], vs[i], vs[i + 1])
+        for i in range(schedule.n_intervals)
+    ]
 
 
 def joint_torques(

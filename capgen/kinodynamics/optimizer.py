@@ -371,7 +371,10 @@ class KinoDynamicOptimizer:
                 return "dynamics_infeasible" if far else "dynamics_not_converged"
             if not dyn.at_rest and s.early_exit:
                 return "dynamics_infeasible"
-            kin = track_centroidal(robot, schedule, dyn.trajectory, init, swings, s.kinematics)
+            kin = track_centroidal(
+                robot, schedule, dyn.trajectory, init, swings, s.kinematics,
+                torque_margin=s.torque_row_margin if s.check_torques else None,
+            )  # fmt: skip
             run.timings["kinematics"] += time.perf_counter() - t2
             run.kin, run.kin_maps = kin, None
             if kin.knot_failure is not None or not np.isfinite(kin.contact_error):

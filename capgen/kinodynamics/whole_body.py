@@ -8,7 +8,9 @@ Two pure steps, each a small damped least-squares or QP problem per knot:
 * :func:`track_centroidal` moves the robot knot by knot: held contacts fixed (hard), the swing
   end-effector along its path to the capture pose at touch-down, the CoM and centroidal momentum
   of the dynamics tracked, joint position and speed limits respected (hard box constraints of
-  ProxSuite dense QPs, with PIQP's dense interior-point solver as their fallback).
+  ProxSuite dense QPs, with PIQP's dense interior-point solver as their fallback) and, when
+  asked, each knot's joint torques (inverse dynamics with the dynamics' contact forces,
+  linearised in the knot's velocity) within a margin of their limits.
 """
 
 from __future__ import annotations
@@ -25,9 +27,22 @@ from scipy.optimize import lsq_linear
 from capgen.geometry import FloatArray, yaw_frame
 from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
 from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
+from capgen.kinodynamics.inverse_dynamics import knot_torque_map, knot_torque_velocity_gain
 from capgen.robot.robot_model import RobotModel
 
 _BIG = 1e20
+# A knot QP with torque rows that converges does so in under 30 ProxSuite iterations (palm
+# problems); one whose rows the bounds cannot meet ran to the 300 of the plain QPs, 0.15 s
+# each, and made palm labels 17x slower.
+_ROWS_MAX_ITER = 50
+# The torque rows are met through the mass matrix, base included: unbounded, they asked for
+# velocity corrections of 10 rad/s, and the held contacts' linearised rows drifted 5.7 cm
+# (a palm problem that captured without them). Their corrections stay within this box
+# [rad/s, m/s]; the plain knot QPs' corrections stayed under 1.
+_ROWS_STEP_MAX = 2.0
+# A knot whose held contacts drift more than this with the torque rows [m, rad] is tracked
+# again without them (the plain knot QPs keep them under 1 mm over a whole motion).
+_ROWS_CONTACT_DRIFT = 1e-4
 
 
 @dataclass(frozen=True)
@@ -68,6 +83,13 @@ class KinematicsSettings:
             whose dynamics the palm had made feasible. Feet reach their pose within tolerance
             with the weighted term, and a hard row there turned 2 of 100 foot captures into
             torque spikes at touch-down, so feet keep it.
+        torque_rows: Each knot QP holds the joint torques of its knot (inverse dynamics at
+            ``q_i`` with the dynamics' contact forces, linearised in ``v_{i+1}``) within the
+            margin :func:`track_centroidal` is given of their limits (inequality rows). The
+            forces cannot fix the accelerations the kinematics chooses: one-step foot motions
+            failed the torque check at the arms (shoulders, elbows) at 1.04-2.65x the limit.
+            A knot whose QP fails with the rows, or whose held contacts drift with them, is
+            solved again without them; the motion's torque check judges the result.
     """
 
     ik_max_iterations: int = 40
@@ -88,6 +110,7 @@ class KinematicsSettings:
     knot_iterations: int = 4
     knot_step_tolerance: float = 1e-5
     touchdown_hard_palms: bool = True
+    torque_rows: bool = True
 
 
 @dataclass(frozen=True)
@@ -322,13 +345,54 @@ class SwingPath:
         return pin.SE3(rot, p)
 
 
+@dataclass(frozen=True)
+class _Inequalities:
+    """Two-sided inequality rows ``lower <= C v <= upper`` of a knot QP."""
+
+    C: FloatArray
+    lower: FloatArray
+    upper: FloatArray
+
+
+@dataclass
+class KnotTorque:
+    """The joint torques of knot ``knot`` (see ``inverse_dynamics.torque_maps``) as a
+    function of the velocity ``v_next`` (``v_{i+1}``) that the knot QP chooses, with the
+    dynamics' corner forces ``target.forces`` and ``v_now`` (``v_i``) fixed.
+
+    ``linearised(robot, v_next)`` returns ``(tau0, D)``: the joint torques at ``v_next``
+    and their gain ``d tau / d v_next`` (nv - 6, nv), so ``tau(v_next + dv) ~= tau0 + D dv``.
+    ``dropped`` is set once a knot QP with these rows failed: the knot's later iterations
+    go without them.
+    """
+
+    schedule: ContactSchedule
+    target: CentroidalTrajectory
+    knot: int
+    q: FloatArray
+    v_now: FloatArray
+    dropped: bool = False
+
+    def torque(self, robot: RobotModel, v_next: FloatArray) -> FloatArray:
+        """Joint torques (nv - 6) [N m] of the knot with ``v_next``."""
+        m = knot_torque_map(robot, self.schedule, self.knot, self.q, self.v_now, v_next)
+        return np.asarray(m.bias - m.G @ m.forces(self.target))
+
+    def linearised(self, robot: RobotModel, v_next: FloatArray) -> tuple[FloatArray, FloatArray]:
+        gain = knot_torque_velocity_gain(
+            robot, self.knot, self.q, self.v_now, v_next, self.schedule.dt
+        )
+        return self.torque(robot, v_next), gain[6:]
+
+
 class _VelocityQP:
-    """Persistent ProxSuite dense QPs (one per number of equality rows) for the per-knot
-    velocity problem, updated in place and warm-started from their previous solution."""
+    """Persistent ProxSuite dense QPs (one per number of equality and of inequality rows)
+    for the per-knot velocity problem, updated in place and warm-started from their previous
+    solution."""
 
     def __init__(self, nv: int) -> None:
         self.nv = nv
-        self._qps: dict[int, proxsuite.proxqp.dense.QP] = {}
+        self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
 
     def solve(
         self,
@@ -338,13 +402,17 @@ class _VelocityQP:
         b: FloatArray,
         v_lower: FloatArray,
         v_upper: FloatArray,
+        rows: _Inequalities | None = None,
     ) -> tuple[FloatArray, str]:
-        """Minimise ``1/2 v'Hv + g'v`` with ``A v = b`` and ``v_lower <= v <= v_upper``;
-        returns the solution and ``solved`` or ProxSuite's status name."""
+        """Minimise ``1/2 v'Hv + g'v`` with ``A v = b``, ``v_lower <= v <= v_upper`` and
+        ``rows`` (``lower <= C v <= upper``) if any; returns the solution and ``solved`` or
+        ProxSuite's status name."""
         n_eq = A.shape[0]
-        qp = self._qps.get(n_eq)
+        C, lower, upper = (rows.C, rows.lower, rows.upper) if rows else (None, None, None)
+        n_in = 0 if C is None else C.shape[0]
+        qp = self._qps.get((n_eq, n_in))
         if qp is None:
-            qp = proxsuite.proxqp.dense.QP(self.nv, n_eq, 0, True)
+            qp = proxsuite.proxqp.dense.QP(self.nv, n_eq, n_in, True)
             # Gradients scale with the swing weight (1e4): an absolute 1e-9 was out of reach
             # within the iteration limit; 1e-6 is still a sub-micrometre step.
             qp.settings.eps_abs = 1e-6
@@ -355,14 +423,19 @@ class _VelocityQP:
             qp.settings.eps_primal_inf = 1e-9
             qp.settings.eps_dual_inf = 1e-9
             qp.settings.verbose = False
+            if n_in:
+                qp.settings.max_iter = _ROWS_MAX_ITER
             # Box bounds must be keywords: passed positionally they are silently ignored.
-            qp.init(H, g, A, b, None, None, None, l_box=v_lower, u_box=v_upper)
-            self._qps[n_eq] = qp
+            qp.init(H, g, A, b, C, lower, upper, l_box=v_lower, u_box=v_upper)
+            self._qps[(n_eq, n_in)] = qp
         else:
             qp.settings.initial_guess = (
                 proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             )
-            qp.update(H=H, g=g, A=A, b=b, l_box=v_lower, u_box=v_upper)
+            if rows is None:
+                qp.update(H=H, g=g, A=A, b=b, l_box=v_lower, u_box=v_upper)
+            else:
+                qp.update(H=H, g=g, A=A, b=b, C=C, l=lower, u=upper, l_box=v_lower, u_box=v_upper)
         qp.solve()
         status = qp.results.info.status
         x = np.array(qp.results.x)
@@ -370,7 +443,7 @@ class _VelocityQP:
             return x, "solved"
         # ProxSuite stalls on a few ill-conditioned knots (5 of ~5,000 knot QPs of 12 palm
         # problems, 3 of them feasible); an interior-point method finishes those
-        x_ip, solved = _solve_dense_interior_point(H, g, A, b, v_lower, v_upper)
+        x_ip, solved = _solve_dense_interior_point(H, g, A, b, v_lower, v_upper, rows)
         if solved:
             return x_ip, "solved"
         return x, str(status.name)
@@ -383,6 +456,7 @@ def _solve_dense_interior_point(
     b: FloatArray,
     lower: FloatArray,
     upper: FloatArray,
+    rows: _Inequalities | None = None,
 ) -> tuple[FloatArray, bool]:
     """The knot QP by PIQP's dense interior-point solver (the fallback of ProxSuite)."""
     solver = piqp.DenseSolver()
@@ -395,9 +469,9 @@ def _solve_dense_interior_point(
         g,
         np.asfortranarray(A) if A.shape[0] else None,
         b if A.shape[0] else None,
-        None,
-        None,
-        None,
+        np.asfortranarray(rows.C) if rows else None,
+        np.where(rows.lower <= -_BIG, -np.inf, rows.lower) if rows else None,
+        np.where(rows.upper >= _BIG, np.inf, rows.upper) if rows else None,
         np.where(lower <= -_BIG, -np.inf, lower),
         np.where(upper >= _BIG, np.inf, upper),
     )
@@ -413,6 +487,7 @@ def track_centroidal(
     initial: InitialState,
     swings: Mapping[str, SwingPath],
     settings: KinematicsSettings,
+    torque_margin: float | None = None,
 ) -> WholeBodyTrajectory:
     """Whole-body motion along the knots that follows a centroidal trajectory.
 
@@ -423,7 +498,9 @@ def track_centroidal(
     is re-linearised at the predicted ``q_{i+1}`` (Gauss-Newton at position level) up to
     ``knot_iterations`` times, until the correction is below ``knot_step_tolerance``; a
     swinging palm's touch-down pose is a hard row at its touch-down knot
-    (``touchdown_hard_palms``).
+    (``touchdown_hard_palms``). With ``torque_margin`` (and ``settings.torque_rows``) the
+    joint torques of knot ``i`` with the forces of ``target`` stay within that fraction of
+    their limits ``RobotModel.tau_max``, linearised about each iterate (inequality rows).
     """
     model, data = robot.model, robot.data
     qp = _VelocityQP(robot.nv)  # fresh per motion: labels never depend on the previous one
@@ -445,28 +522,40 @@ def track_centroidal(
                 target.angular_momentum[i] + target.angular_momentum[i + 1],
             ]
         ) / (2.0 * robot.mass)
+        torque = (
+            (KnotTorque(schedule, target, i, qs[i], vs[i]), torque_margin * robot.tau_max)
+            if settings.torque_rows and torque_margin is not None
+            else None
+        )
         v = vs[i].copy()
-        for _ in range(settings.knot_iterations):
-            q_next = pin.integrate(model, qs[i], v * dt)
-            dv = _knot_correction(
-                robot,
-                qp,
-                qs[i],
-                q_next,
-                v,
-                vs[i],
-                held,
-                moving,
-                t_next,
-                target.com[i + 1],
-                h_target,
-                dt,
-                settings,
-            )
-            if isinstance(dv, _KnotFailure):
-                return _failed(schedule, qs, vs, i, dv)
-            v = v + dv
-            if float(np.max(np.abs(dv))) * dt <= settings.knot_step_tolerance:
+        for attempt in (torque, None) if torque is not None else (None,):
+            v = vs[i].copy()
+            for _ in range(settings.knot_iterations):
+                q_next = pin.integrate(model, qs[i], v * dt)
+                dv = _knot_correction(
+                    robot, qp, qs[i], q_next, v, vs[i], held, moving, t_next,
+                    target.com[i + 1], h_target, dt, settings, attempt,
+                )  # fmt: skip
+                if isinstance(dv, _KnotFailure):
+                    return _failed(schedule, qs, vs, i, dv)
+                v = v + dv
+                if float(np.max(np.abs(dv))) * dt <= settings.knot_step_tolerance:
+                    break
+            if attempt is None or attempt[0].dropped:
+                break
+            # the rows held: keep them unless the held contacts drifted (their rows are
+            # linearised, and the torque rows can ask for large steps of the whole body)
+            pin.framesForwardKinematics(model, data, pin.integrate(model, qs[i], v * dt))
+            drift = max(
+                (
+                    float(np.max(np.abs(_frame_error(
+                        model, data, robot.end_effectors[c.end_effector].frame_id, c.placement
+                    ))))
+                    for c in held
+                ),
+                default=0.0,
+            )  # fmt: skip
+            if drift <= _ROWS_CONTACT_DRIFT:
                 break
         q_next = pin.integrate(model, qs[i], v * dt)
         vs[i + 1], qs[i + 1] = v, q_next
@@ -550,11 +639,13 @@ def _knot_correction(
     h_target: FloatArray,
     dt: float,
     settings: KinematicsSettings,
+    torque: tuple[KnotTorque, FloatArray] | None = None,
 ) -> FloatArray | _KnotFailure:
     """Velocity correction ``dv`` from the task errors and Jacobians at the predicted
     ``q_next``: a position error ``err`` asks for ``J dv = err / dt``; joints stay within their
-    position limits at ``q_next`` and their speed limits. A :class:`_KnotFailure` if its QP
-    failed."""
+    position limits at ``q_next`` and their speed limits, and with ``torque`` (the knot's
+    torques and their limits [N m]) their linearised torques within those limits. A
+    :class:`_KnotFailure` if its QP failed (also without the torque rows)."""
     model, data = robot.model, robot.data
     nv = robot.nv
     q_mid = pin.integrate(model, q_now, v * dt / 2)
@@ -610,6 +701,20 @@ def _knot_correction(
     dv_upper[6:] = speed_upper - v[6:]
     A = np.vstack(A_rows) if A_rows else np.zeros((0, nv))
     b = np.concatenate(b_rows) if b_rows else np.zeros(0)
+    if torque is not None and not torque[0].dropped:
+        knot_torque, limit = torque
+        tau0, gain = knot_torque.linearised(robot, v)
+        rows = _Inequalities(gain, -limit - tau0, limit - tau0)
+        step_lower = np.maximum(dv_lower, -_ROWS_STEP_MAX)
+        step_upper = np.minimum(dv_upper, _ROWS_STEP_MAX)
+        if np.any(step_lower > step_upper):  # a joint outside its limits returns at full speed
+            step_lower, step_upper = dv_lower, dv_upper
+        dv, status = qp.solve(H, g, A, b, step_lower, step_upper, rows)
+        if status == "solved":
+            return dv
+        knot_torque.dropped = True
+        # rows the joint bounds and contacts cannot meet (or a stalled solve): the knot
+        # without them, as before; the motion's torque check judges it
     dv, status = qp.solve(H, g, A, b, dv_lower, dv_upper)
     if status == "solved":
         return dv
@@ -730,6 +835,7 @@ def kinematic_chain(robot: RobotModel, name: str) -> tuple[tuple[int, ...], tupl
 __all__ = [
     "InitialState",
     "KinematicsSettings",
+    "KnotTorque",
     "SwingPath",
     "WholeBodyTrajectory",
     "fit_initial_state",

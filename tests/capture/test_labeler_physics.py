@@ -13,6 +13,7 @@ from capgen.capture.labeler import CaptureLabeler, CaptureSettings, capture_sche
 from capgen.capture.problem import CaptureProblem
 from capgen.kinodynamics import CentroidalSettings, CentroidalState, QPWorkspace, solve_centroidal
 from capgen.kinodynamics.optimizer import KinoDynamicSettings
+from capgen.kinodynamics.whole_body import KinematicsSettings
 from capgen.projection import PalmFan, arm_model, palm_capture_rays, square_surface
 from capgen.robot import RobotModel, load_robot, load_robot_config
 
@@ -282,7 +283,8 @@ def test_a_torque_just_over_its_limit_is_iterated_on_not_rejected(
 ) -> None:
     """A zero-step sample of the test set (seed 1000) whose third iteration ends at 1.05x a
     joint's torque limit: the torque rows are linearised about the previous motion, and two
-    more iterations bring it to 0.94x. Without ``torque_slack`` it was a ``torque_limit``."""
+    more iterations bring it to 0.94x. Without ``torque_slack`` it was a ``torque_limit``.
+    (Without the knot QPs' torque rows: with them it captures either way.)"""
     problem = {
         "motion": "zero_step",
         "stance_foot": "left",
@@ -290,11 +292,16 @@ def test_a_torque_just_over_its_limit_is_iterated_on_not_rejected(
         "com_position": [0.6693, -0.502, 0.7704],
         "linear_momentum": [0.796, 5.488, -0.012],
     }
-    strict_torque = KinoDynamicSettings(torque_slack=1.0)
-    settings = dataclasses.replace(CaptureSettings(), optimizer=strict_torque)
-    strict = CaptureLabeler(labeler.robot, settings)
+    no_rows = dataclasses.replace(KinematicsSettings(), torque_rows=False)
+    slack = KinoDynamicSettings(kinematics=no_rows)
+    strict_torque = dataclasses.replace(slack, torque_slack=1.0)
+    strict = CaptureLabeler(
+        labeler.robot, dataclasses.replace(CaptureSettings(), optimizer=strict_torque)
+    )
     rejected = strict.label(problem)
-    iterated = labeler.label(problem)
+    iterated = CaptureLabeler(
+        labeler.robot, dataclasses.replace(CaptureSettings(), optimizer=slack)
+    ).label(problem)
     assert rejected.reason == "torque_limit" and rejected.residuals["torque_ratio"] > 1.0
     assert iterated.captured is True and iterated.iterations > 3
     assert iterated.residuals["torque_ratio"] <= 1.0
@@ -325,3 +332,37 @@ def test_a_palm_that_cannot_meet_its_pose_in_time_is_judged_on_the_miss(
     res = labeler.label(problem)
     assert res.captured is False
     assert "solver_failed" not in {reason for _, reason in res.attempts}
+
+
+def test_arm_torques_of_a_step_are_held_by_the_knot_torque_rows(
+    labeler: CaptureLabeler,
+) -> None:
+    """A one-step foot sample of the test set (``one_step_foot-1000-00015-0054``) that labeler
+    v3.2 rejected as ``torque_limit`` at 1.98x a limit: the accelerations the kinematics chose
+    needed torques no contact force could supply. With the joint-torque rows in the knot QPs
+    (``KinematicsSettings.torque_rows``) the same step captures within the limits."""
+    problem = {
+        "motion": "one_step_foot",
+        "stance_foot": "left",
+        "stance_foot_pose": [
+            1.5830185166589992, 1.6563247557654193, -0.20750485520530054,
+            -0.08039719379168733, 0.08298788836396356, 2.1941115953394625,
+        ],
+        "com_position": [1.633148448657214, 1.7502623607993184, 0.6473455910161241],
+        "linear_momentum": [-13.225975293430425, 19.005916357230348, 6.364330701721041],
+        "capture_pose": [
+            1.6920811551864283, 2.104214631602589, -0.1826677763533729,
+            0.3531108415850337, -0.0495860073711487, 1.9323122075403127,
+        ],
+    }  # fmt: skip
+    default = KinoDynamicSettings()
+    without_rows = dataclasses.replace(
+        default, kinematics=dataclasses.replace(default.kinematics, torque_rows=False)
+    )
+    old = CaptureLabeler(
+        labeler.robot, dataclasses.replace(CaptureSettings(), optimizer=without_rows)
+    ).label(problem)
+    new = labeler.label(problem)
+    assert old.reason == "torque_limit" and old.residuals["torque_ratio"] > 1.5
+    assert new.captured is True, new.reason
+    assert new.residuals["torque_ratio"] <= 1.0

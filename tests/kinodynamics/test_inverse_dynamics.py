@@ -12,6 +12,7 @@ from capgen.kinodynamics.centroidal_state import CentroidalState
 from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
 from capgen.kinodynamics.inverse_dynamics import joint_torques
 from capgen.kinodynamics.optimizer import KinoDynamicOptimizer, KinoDynamicResult
+from capgen.kinodynamics.whole_body import KnotTorque
 from capgen.robot import RobotModel
 
 FOOT = (0.0, 0.085, 0.0, 0.0, 0.0, 0.0)
@@ -109,3 +110,69 @@ def test_peak_torque_converges_as_the_knot_spacing_halves(
         ratio = np.abs(result.torques) / talos.tau_max
         peaks.append(float(ratio.max()))
     assert abs(peaks[1] - peaks[0]) < 0.05, peaks
+
+
+@pytest.mark.parametrize("knot", [0, 4])
+def test_knot_torque_linearisation_matches_rnea_minus_corner_forces(
+    talos: RobotModel, standing: tuple[ContactSchedule, KinoDynamicResult], knot: int
+) -> None:
+    """The whole-body QP's torque of knot ``i`` as a function of ``v_{i+1}`` (``KnotTorque``):
+    at the iterate it is RNEA(q_i, v_mid, a) minus the point-Jacobian transposes of the
+    corner forces, recomputed here independently (corner frames, the timing of the dynamics
+    written out); its gain predicts that torque after a small step ``dv`` to second order."""
+    schedule, result = standing
+    assert result.whole_body is not None and result.centroidal is not None
+    rng = np.random.default_rng(3)
+    q = result.whole_body.q[knot]
+    # frames on the foot at the schedule's corners (where the dynamics puts the forces)
+    model = pin.Model(talos.model)
+    foot = talos.end_effectors["left_foot"].frame_id
+    placement = talos.frame_placement(q, "left_foot")
+    corner_ids = [
+        model.addFrame(
+            pin.Frame(
+                f"corner_{k}",
+                model.frames[foot].parentJoint,
+                foot,
+                model.frames[foot].placement * pin.SE3(np.eye(3), placement.actInv(corner)),
+                pin.FrameType.OP_FRAME,
+            )
+        )
+        for k, corner in enumerate(schedule.contacts[0].corners_in_world())
+    ]
+    data = model.createData()
+    # a moving knot, so velocity and acceleration terms count
+    v_now = result.whole_body.v[knot] + 0.2 * rng.standard_normal(talos.nv)
+    v_next = result.whole_body.v[knot + 1] + 0.2 * rng.standard_normal(talos.nv)
+    forces = result.centroidal.forces[:, 0]
+
+    def independent(v1: np.ndarray) -> np.ndarray:
+        dt = schedule.dt
+        if knot == 0:
+            a, f = (v1 - v_now) / (dt / 2), forces[0]
+        else:
+            a, f = (v1 - v_now) / dt, 0.5 * (forces[knot - 1] + forces[knot])
+        tau = np.array(pin.rnea(model, data, q, 0.5 * (v_now + v1), a))
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        for fid, fc in zip(corner_ids, f, strict=True):
+            J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            tau -= J[:3].T @ fc
+        return tau[6:]
+
+    torque = KnotTorque(schedule, result.centroidal, knot, q, v_now)
+    tau0, gain = torque.linearised(talos, v_next)
+    expected = independent(v_next)
+    assert np.abs(expected).max() > 10.0  # not a trivial knot
+    assert np.allclose(tau0, expected, atol=1e-6), np.abs(tau0 - expected).max()
+    assert gain.shape == (talos.nv - 6, talos.nv)
+    dv = 1e-2 * rng.standard_normal(talos.nv)
+    step = independent(v_next + dv) - expected
+    assert np.abs(step).max() > 0.1  # the step moves the torques
+    # affine in dv up to the Coriolis term, quadratic in dv
+    assert np.abs(tau0 + gain @ dv - independent(v_next + dv)).max() < 1e-3 * np.abs(step).max()
+    # the dominant part is the mass matrix over the acceleration's time step
+    dt_a = schedule.dt / 2 if knot == 0 else schedule.dt
+    M = np.array(pin.crba(model, data, q))
+    M = np.triu(M) + np.triu(M, 1).T
+    assert np.abs(step - (M / dt_a)[6:] @ dv).max() < 0.05 * np.abs(step).max()

@@ -199,8 +199,8 @@ def test_a_knot_qp_failure_on_meetable_rows_decides_nothing(
     solver's (``solver_failed``, undecided), not the robot's."""
     real_solve = whole_body._VelocityQP.solve
 
-    def stalling(self, H, g, A, b, lower, upper):  # type: ignore[no-untyped-def]
-        x, status = real_solve(self, H, g, A, b, lower, upper)
+    def stalling(self, H, g, A, b, lower, upper, rows=None):  # type: ignore[no-untyped-def]
+        x, status = real_solve(self, H, g, A, b, lower, upper, rows)
         return (x, "PROXQP_MAX_ITER_REACHED") if A.shape[0] else (x, status)
 
     monkeypatch.setattr(whole_body._VelocityQP, "solve", stalling)
