@@ -31,10 +31,6 @@ from capgen.kinodynamics.inverse_dynamics import knot_torque_map, knot_torque_ve
 from capgen.robot.robot_model import RobotModel
 
 _BIG = 1e20
-# A knot QP with torque rows that converges does so in under 30 ProxSuite iterations (palm
-# problems); one whose rows the bounds cannot meet ran to the 300 of the plain QPs, 0.15 s
-# each, and made palm labels 17x slower.
-_ROWS_MAX_ITER = 50
 # The torque rows are met through the mass matrix, base included: unbounded, they asked for
 # velocity corrections of 10 rad/s, and the held contacts' linearised rows drifted 5.7 cm
 # (a palm problem that captured without them). Their corrections stay within this box
@@ -90,6 +86,10 @@ class KinematicsSettings:
             failed the torque check at the arms (shoulders, elbows) at 1.04-2.65x the limit.
             A knot whose QP fails with the rows, or whose held contacts drift with them, is
             solved again without them; the motion's torque check judges the result.
+        torque_row_threshold: Only the joints whose linearised torque at the knot iterate
+            exceeds this fraction of their limit get a row (re-selected at every iteration of
+            the knot): with a row for every joint each knot QP took 0.9 ms instead of 0.12 ms
+            and palm labels ran 2.1x slower; the rest are far from binding.
     """
 
     ik_max_iterations: int = 40
@@ -111,6 +111,7 @@ class KinematicsSettings:
     knot_step_tolerance: float = 1e-5
     touchdown_hard_palms: bool = True
     torque_rows: bool = True
+    torque_row_threshold: float = 0.8
 
 
 @dataclass(frozen=True)
@@ -363,7 +364,8 @@ class KnotTorque:
     ``linearised(robot, v_next)`` returns ``(tau0, D)``: the joint torques at ``v_next``
     and their gain ``d tau / d v_next`` (nv - 6, nv), so ``tau(v_next + dv) ~= tau0 + D dv``.
     ``dropped`` is set once a knot QP with these rows failed: the knot's later iterations
-    go without them.
+    go without them; ``used`` once a knot QP solved with rows (none are needed while every
+    joint is below the row threshold).
     """
 
     schedule: ContactSchedule
@@ -372,6 +374,7 @@ class KnotTorque:
     q: FloatArray
     v_now: FloatArray
     dropped: bool = False
+    used: bool = False
 
     def torque(self, robot: RobotModel, v_next: FloatArray) -> FloatArray:
         """Joint torques (nv - 6) [N m] of the knot with ``v_next``."""
@@ -379,20 +382,24 @@ class KnotTorque:
         return np.asarray(m.bias - m.G @ m.forces(self.target))
 
     def linearised(self, robot: RobotModel, v_next: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return self.torque(robot, v_next), self.gain(robot, v_next)
+
+    def gain(self, robot: RobotModel, v_next: FloatArray) -> FloatArray:
+        """``d tau / d v_next`` (nv - 6, nv) of the joint torques at ``v_next``."""
         gain = knot_torque_velocity_gain(
             robot, self.knot, self.q, self.v_now, v_next, self.schedule.dt
         )
-        return self.torque(robot, v_next), gain[6:]
+        return np.asarray(gain[6:])
 
 
 class _VelocityQP:
-    """Persistent ProxSuite dense QPs (one per number of equality and of inequality rows)
-    for the per-knot velocity problem, updated in place and warm-started from their previous
-    solution."""
+    """Persistent ProxSuite dense QPs (one per number of equality rows) for the per-knot
+    velocity problem, updated in place and warm-started from their previous solution; knot
+    QPs with torque rows go to PIQP's dense interior-point solver."""
 
     def __init__(self, nv: int) -> None:
         self.nv = nv
-        self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
+        self._qps: dict[int, proxsuite.proxqp.dense.QP] = {}
 
     def solve(
         self,
@@ -406,13 +413,17 @@ class _VelocityQP:
     ) -> tuple[FloatArray, str]:
         """Minimise ``1/2 v'Hv + g'v`` with ``A v = b``, ``v_lower <= v <= v_upper`` and
         ``rows`` (``lower <= C v <= upper``) if any; returns the solution and ``solved`` or
-        ProxSuite's status name."""
+        the solver's status name."""
+        if rows is not None:
+            # Torque rows that the bounds and contacts cannot meet: ProxSuite ran to its
+            # iteration limit on them (7-10 ms a knot QP, 70 % of the kinematics of palm
+            # labels, and PIQP then proved 200 of 210 of them infeasible in 0.35 ms each)
+            x, solved = _solve_dense_interior_point(H, g, A, b, v_lower, v_upper, rows)
+            return x, "solved" if solved else "piqp_failed"
         n_eq = A.shape[0]
-        C, lower, upper = (rows.C, rows.lower, rows.upper) if rows else (None, None, None)
-        n_in = 0 if C is None else C.shape[0]
-        qp = self._qps.get((n_eq, n_in))
+        qp = self._qps.get(n_eq)
         if qp is None:
-            qp = proxsuite.proxqp.dense.QP(self.nv, n_eq, n_in, True)
+            qp = proxsuite.proxqp.dense.QP(self.nv, n_eq, 0, True)
             # Gradients scale with the swing weight (1e4): an absolute 1e-9 was out of reach
             # within the iteration limit; 1e-6 is still a sub-micrometre step.
             qp.settings.eps_abs = 1e-6
@@ -423,19 +434,14 @@ class _VelocityQP:
             qp.settings.eps_primal_inf = 1e-9
             qp.settings.eps_dual_inf = 1e-9
             qp.settings.verbose = False
-            if n_in:
-                qp.settings.max_iter = _ROWS_MAX_ITER
             # Box bounds must be keywords: passed positionally they are silently ignored.
-            qp.init(H, g, A, b, C, lower, upper, l_box=v_lower, u_box=v_upper)
-            self._qps[(n_eq, n_in)] = qp
+            qp.init(H, g, A, b, None, None, None, l_box=v_lower, u_box=v_upper)
+            self._qps[n_eq] = qp
         else:
             qp.settings.initial_guess = (
                 proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             )
-            if rows is None:
-                qp.update(H=H, g=g, A=A, b=b, l_box=v_lower, u_box=v_upper)
-            else:
-                qp.update(H=H, g=g, A=A, b=b, C=C, l=lower, u=upper, l_box=v_lower, u_box=v_upper)
+            qp.update(H=H, g=g, A=A, b=b, l_box=v_lower, u_box=v_upper)
         qp.solve()
         status = qp.results.info.status
         x = np.array(qp.results.x)
@@ -443,7 +449,7 @@ class _VelocityQP:
             return x, "solved"
         # ProxSuite stalls on a few ill-conditioned knots (5 of ~5,000 knot QPs of 12 palm
         # problems, 3 of them feasible); an interior-point method finishes those
-        x_ip, solved = _solve_dense_interior_point(H, g, A, b, v_lower, v_upper, rows)
+        x_ip, solved = _solve_dense_interior_point(H, g, A, b, v_lower, v_upper)
         if solved:
             return x_ip, "solved"
         return x, str(status.name)
@@ -527,7 +533,11 @@ def track_centroidal(
             ]
         ) / (2.0 * robot.mass)
         torque = (
-            (KnotTorque(schedule, target, i, qs[i], vs[i]), torque_margin * robot.tau_max)
+            (
+                KnotTorque(schedule, target, i, qs[i], vs[i]),
+                torque_margin * robot.tau_max,
+                settings.torque_row_threshold * robot.tau_max,
+            )
             if settings.torque_rows and torque_margin is not None
             else None
         )
@@ -545,7 +555,7 @@ def track_centroidal(
                 v = v + dv
                 if float(np.max(np.abs(dv))) * dt <= settings.knot_step_tolerance:
                     break
-            if attempt is None or attempt[0].dropped:
+            if attempt is None or attempt[0].dropped or not attempt[0].used:
                 break
             # the rows held: keep them unless the held contacts drifted (their rows are
             # linearised, and the torque rows can ask for large steps of the whole body)
@@ -633,6 +643,24 @@ def _failure_from(
     return _KnotFailure(f"solver:{status}", float(np.max(np.abs(A @ closest - b))) * dt)
 
 
+def _knot_torque_rows(
+    robot: RobotModel, torque: tuple[KnotTorque, FloatArray, FloatArray], v_next: FloatArray
+) -> _Inequalities | None:
+    """Rows ``-limit <= tau0 + D dv <= limit`` of the joints whose torque at ``v_next`` is
+    over the threshold (``torque`` = knot torque, limits and thresholds [N m]); ``None`` when
+    no joint is, or the knot's rows were dropped."""
+    knot_torque, limit, threshold = torque
+    if knot_torque.dropped:
+        return None
+    tau0 = knot_torque.torque(robot, v_next)
+    selected = np.nonzero(np.abs(tau0) > threshold)[0]
+    if not selected.size:
+        return None
+    gain = knot_torque.gain(robot, v_next)[selected]
+    tau, bound = tau0[selected], limit[selected]
+    return _Inequalities(gain, -bound - tau, bound - tau)
+
+
 def _knot_correction(
     robot: RobotModel,
     qp: _VelocityQP,
@@ -647,12 +675,13 @@ def _knot_correction(
     h_target: FloatArray,
     dt: float,
     settings: KinematicsSettings,
-    torque: tuple[KnotTorque, FloatArray] | None = None,
+    torque: tuple[KnotTorque, FloatArray, FloatArray] | None = None,
 ) -> FloatArray | _KnotFailure:
     """Velocity correction ``dv`` from the task errors and Jacobians at the predicted
     ``q_next``: a position error ``err`` asks for ``J dv = err / dt``; joints stay within their
     position limits at ``q_next`` and their speed limits, and with ``torque`` (the knot's
-    torques and their limits [N m]) their linearised torques within those limits. A
+    torques, their limits and the row thresholds [N m]) the linearised torques of the joints
+    over the threshold within those limits. A
     :class:`_KnotFailure` if its QP failed (also without the torque rows)."""
     model, data = robot.model, robot.data
     nv = robot.nv
@@ -709,16 +738,16 @@ def _knot_correction(
     dv_upper[6:] = speed_upper - v[6:]
     A = np.vstack(A_rows) if A_rows else np.zeros((0, nv))
     b = np.concatenate(b_rows) if b_rows else np.zeros(0)
-    if torque is not None and not torque[0].dropped:
-        knot_torque, limit = torque
-        tau0, gain = knot_torque.linearised(robot, v)
-        rows = _Inequalities(gain, -limit - tau0, limit - tau0)
+    rows = _knot_torque_rows(robot, torque, v) if torque is not None else None
+    if torque is not None and rows is not None:
+        knot_torque = torque[0]
         step_lower = np.maximum(dv_lower, -_ROWS_STEP_MAX)
         step_upper = np.minimum(dv_upper, _ROWS_STEP_MAX)
         if np.any(step_lower > step_upper):  # a joint outside its limits returns at full speed
             step_lower, step_upper = dv_lower, dv_upper
         dv, status = qp.solve(H, g, A, b, step_lower, step_upper, rows)
         if status == "solved":
+            knot_torque.used = True
             return dv
         knot_torque.dropped = True
         # rows the joint bounds and contacts cannot meet (or a stalled solve): the knot

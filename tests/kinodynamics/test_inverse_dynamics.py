@@ -176,3 +176,35 @@ def test_knot_torque_linearisation_matches_rnea_minus_corner_forces(
     M = np.array(pin.crba(model, data, q))
     M = np.triu(M) + np.triu(M, 1).T
     assert np.abs(step - (M / dt_a)[6:] @ dv).max() < 0.05 * np.abs(step).max()
+
+
+def test_knot_torque_rows_hold_only_the_joints_over_the_threshold(
+    talos: RobotModel, standing: tuple[ContactSchedule, KinoDynamicResult]
+) -> None:
+    """The knot QP's torque rows (``_knot_torque_rows``): a joint gets a row only while its
+    torque at the iterate is over the threshold; the row bounds the linearised torque
+    ``tau0 + D dv`` by the limit; no joint over the threshold, or rows dropped, gives none."""
+    from capgen.kinodynamics.whole_body import _knot_torque_rows
+
+    schedule, result = standing
+    assert result.whole_body is not None and result.centroidal is not None
+    knot = 4
+    q, v_now = result.whole_body.q[knot], result.whole_body.v[knot]
+    v_next = result.whole_body.v[knot + 1]
+    torque = KnotTorque(schedule, result.centroidal, knot, q, v_now)
+    tau0, gain = torque.linearised(talos, v_next)
+    limit = 0.95 * talos.tau_max
+    # standing: the knees and ankles carry the weight, the arms hang
+    threshold = np.full(talos.nv - 6, 0.5 * float(np.max(np.abs(tau0))))
+    over = np.nonzero(np.abs(tau0) > threshold)[0]
+    assert 0 < over.size < talos.nv - 6
+    rows = _knot_torque_rows(talos, (torque, limit, threshold), v_next)
+    assert rows is not None and rows.C.shape == (over.size, talos.nv)
+    assert np.allclose(rows.C, gain[over])
+    dv = np.zeros(talos.nv)  # the iterate itself: its torque within its bounds iff tau0 is
+    assert np.allclose(rows.lower, -limit[over] - tau0[over])
+    assert np.allclose(rows.upper, limit[over] - tau0[over])
+    assert np.all(rows.lower <= rows.C @ dv) and np.all(rows.C @ dv <= rows.upper)
+    assert _knot_torque_rows(talos, (torque, limit, np.abs(tau0) + 1.0), v_next) is None
+    torque.dropped = True
+    assert _knot_torque_rows(talos, (torque, limit, 0.0 * threshold), v_next) is None
