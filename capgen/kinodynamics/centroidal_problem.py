@@ -65,6 +65,12 @@ class CentroidalSettings:
         slack_quadratic: Quadratic weight on every slack, beside the L1 price.
         terminal_tolerance: Largest terminal slack still counted as "at rest".
         qp_eps_abs: Absolute tolerance of the QP solver.
+        angular_momentum_follows_kinematics: In consensus passes (with a kinematic reference)
+            the bound on each component of ``|k_i|`` is the larger of ``angular_momentum_max``
+            and the kinematic motion's own ``|k|`` next to knot ``i``: the whole body makes
+            that momentum (its joint speeds are within their limits, and the inverse-dynamics
+            check asks the forces to explain it), so the dynamics may carry it. The first,
+            kinematics-free pass keeps the plain bound.
     """
 
     mu: float = 0.5
@@ -84,6 +90,7 @@ class CentroidalSettings:
     slack_quadratic: float = 10.0
     terminal_tolerance: float = 1e-3
     qp_eps_abs: float = 1e-7
+    angular_momentum_follows_kinematics: bool = True
 
 
 @dataclass(frozen=True)
@@ -430,8 +437,9 @@ class CentroidalQPBuilder:
         D = diff.csc((3 * N, n))
         self._H_const = self._H_const + 2 * w.w_angular_momentum_rate * (D.T @ D)
         # --- inequality rows, constant part (friction, bounds) and terminal pattern
+        self._k_max = np.asarray(angular_momentum_max, float) / mass
         ineq_const, lo_const, up_const = self._constant_inequalities(
-            np.asarray(angular_momentum_max, float) / mass,
+            self._k_max,
             np.asarray(com_lower_in_foot, float),
             np.asarray(com_upper_in_foot, float),
         )
@@ -481,6 +489,7 @@ class CentroidalQPBuilder:
         lows.append(np.full(4 * nf * B, -_INF))
         ups.append(np.zeros(4 * nf * B))
         # |k_i| <= k_max + s_i (knots 1..N), two rows per component
+        self._k_rows = count
         knots = np.arange(1, N + 1)
         ang = (9 * knots + 6)[:, None] + ax
         s_k = np.array([lay.slack_angular_momentum(int(i)) for i in knots])[:, None]
@@ -550,6 +559,23 @@ class CentroidalQPBuilder:
         ups.append(np.full(lay.n_slack, _INF))
         self._n_ineq_const = count
         return rows, lows, ups
+
+    def _bounds_with_kinematic_momentum(
+        self, reference: CentroidalReference
+    ) -> tuple[FloatArray, FloatArray]:
+        """The constant rows' bounds with each knot's ``|k|`` bound raised to the kinematic
+        motion's ``|k|`` over the intervals next to it (mass-normalised)."""
+        N = self.layout.n_knots - 1
+        k_ref = np.abs(np.asarray(reference.angular_momentum, float)) / self.mass  # (N+1, 3)
+        # knot i (1..N) borders interval i-1 (row i) and, below N, interval i (row i + 1)
+        near = k_ref[1:].copy()
+        near[:-1] = np.maximum(near[:-1], k_ref[2:])
+        bound = np.maximum(self._k_max, near).ravel()  # (3N,)
+        lo, up = self._lo_const.copy(), self._up_const.copy()
+        start = self._k_rows
+        lo[start : start + 3 * N] = -bound
+        up[start + 3 * N : start + 6 * N] = bound
+        return lo, up
 
     def _torque_map(self, linearization: Linearization | None) -> tuple[_Triplets, FloatArray]:
         """Sparse rows ``3i + a`` of the linearised torque per unit mass at every knot,
@@ -632,6 +658,8 @@ class CentroidalQPBuilder:
         ineq = _Triplets()
         ineq.extend(self._ineq_const)
         lows, ups = [self._lo_const], [self._up_const]
+        if reference is not None and s.angular_momentum_follows_kinematics:
+            lows[0], ups[0] = self._bounds_with_kinematic_momentum(reference)
         count = self._n_ineq_const
         ax = np.arange(3)
         s_dk = lay.slack_offset + 9 + ax

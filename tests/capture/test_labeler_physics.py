@@ -366,3 +366,44 @@ def test_arm_torques_of_a_step_are_held_by_the_knot_torque_rows(
     assert old.reason == "torque_limit" and old.residuals["torque_ratio"] > 1.5
     assert new.captured is True, new.reason
     assert new.residuals["torque_ratio"] <= 1.0
+
+
+def test_a_palm_capture_whose_arm_swing_carries_more_momentum_than_the_bound(
+    labeler: CaptureLabeler,
+) -> None:
+    """A sampled palm problem (``one_step_palm_same-1000-00003-0066``, test set): the arm
+    reaching the wall carries 8-13 kg m^2/s of angular momentum. With the dynamics' ``|k|``
+    held at ``angular_momentum_max`` = [5, 5, 3] kg m^2/s in every pass (labeler v4.1) the two
+    never agree (``no_consensus``, 0.048 m^2/s apart); with the bound raised to what the
+    kinematics carries in the consensus passes, they agree and the motion passes every check
+    (the forces explain the base motion, torques within limits): captured at 0.4 s, with the
+    dynamics' momentum over the plain bound."""
+    problem = {
+        "motion": "one_step_palm_same",
+        "stance_foot": "left",
+        "stance_foot_pose": [
+            -1.4965193029993755, 1.942828342332982, -0.24917130334391385,
+            -0.24032555207566506, 0.14283283601466598, 1.0940333491919443,
+        ],
+        "com_position": [-1.4945878969752477, 1.9121489231401256, 0.5648084988280226],
+        "linear_momentum": [2.4912463015061186, 12.689729594514086, -5.535976436992561],
+        "capture_pose": [
+            -1.6438795431477247, 2.257454683714514, 0.5882679871414179,
+            3.141592653589793, 1.5474947765802696, 2.005130944310407,
+        ],
+    }  # fmt: skip
+    k_max = np.array(labeler.robot.config.limits.angular_momentum_max)
+    plain = KinoDynamicSettings(
+        centroidal=CentroidalSettings(angular_momentum_follows_kinematics=False)
+    )
+    held = CaptureLabeler(
+        labeler.robot, dataclasses.replace(CaptureSettings(), optimizer=plain)
+    ).label(problem)
+    assert held.captured is False and held.reason == "no_consensus"
+    assert held.residuals["consensus_angular"] > 0.02
+    res = labeler.label(problem, keep_trajectories=True)
+    assert res.captured is True and res.touchdown_s == pytest.approx(0.4)
+    assert res.motion_result is not None and res.motion_result.centroidal is not None
+    k = np.abs(res.motion_result.centroidal.angular_momentum).max(axis=0)
+    assert np.any(k > k_max + 1.0), k
+    assert res.residuals["consensus_angular"] <= 0.02

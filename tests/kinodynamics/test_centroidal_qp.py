@@ -184,3 +184,45 @@ def test_fast_sparse_assembly_and_permutation_give_scipys_arrays() -> None:
             (np.array([0.5, -0.0, 1e-17, 3.0]), (np.array(rows), np.array(cols))), shape=(4, 3)
         )
         assert _same_csc(trip.csc((4, 3)), expected)
+
+
+def test_consensus_passes_bound_k_by_the_kinematic_momentum_where_it_is_larger() -> None:
+    """Known answer on the built rows: with a kinematic reference that carries 20 kg m^2/s
+    about x over interval 4, the bound on ``|k_x|`` of knots 4 and 5 (the knots of that
+    interval) is 20 / m; every other bound stays ``angular_momentum_max / m``; so it does with
+    the setting off, and in the kinematics-free first pass."""
+    schedule = _one_foot()
+    N = schedule.n_intervals
+    k_ref = np.zeros((N + 1, 3))
+    k_ref[5, 0] = -20.0  # row i + 1: the mean over interval i = 4
+    k_ref[7, 1] = 1.0  # below the bound: changes nothing
+    reference = CentroidalReference(np.tile([0.0, 0.0, 0.9], (N + 1, 1)), k_ref)
+
+    def k_bounds(settings: CentroidalSettings, ref: CentroidalReference | None) -> np.ndarray:
+        qp = build_centroidal_qp(
+            schedule, MASS, np.array([0, 0, 0.9]), np.zeros(3), np.zeros(3),
+            K_MAX, COM_LOW, COM_HIGH, settings, reference=ref,
+        )  # fmt: skip
+        lay = qp.layout
+        # the rows k_i - s_i <= bound: one k variable and the knot's k-bound slack
+        C = qp.C.tocsr()
+        bound = np.full((N + 1, 3), np.nan)
+        for row in range(C.shape[0]):
+            cols = C.indices[C.indptr[row] : C.indptr[row + 1]]
+            vals = C.data[C.indptr[row] : C.indptr[row + 1]]
+            for i in range(1, N + 1):
+                k_cols = range(lay.ang(i), lay.ang(i) + 3)
+                s = lay.slack_angular_momentum(i)
+                upper_row = s in cols and vals[list(cols).index(s)] < 0
+                if len(cols) == 2 and upper_row and cols[0] in k_cols:
+                    bound[i, cols[0] - lay.ang(i)] = qp.upper[row]
+        return bound[1:] * MASS
+
+    plain = np.tile(K_MAX, (N, 1))
+    follows = k_bounds(CentroidalSettings(), reference)
+    expected = plain.copy()
+    expected[[3, 4], 0] = 20.0  # knots 4 and 5 (rows 3, 4 of knots 1..N)
+    assert np.allclose(follows, expected)
+    off = CentroidalSettings(angular_momentum_follows_kinematics=False)
+    assert np.allclose(k_bounds(off, reference), plain)
+    assert np.allclose(k_bounds(CentroidalSettings(), None), plain)
