@@ -37,8 +37,12 @@ _BIG = 1e20
 # [rad/s, m/s]; the plain knot QPs' corrections stayed under 1.
 _ROWS_STEP_MAX = 2.0
 # A knot whose held contacts drift more than this with the torque rows [m, rad] is tracked
-# again without them (the plain knot QPs keep them under 1 mm over a whole motion).
-_ROWS_CONTACT_DRIFT = 1e-4
+# again without them (the plain knot QPs keep them under 1 mm over a whole motion; the
+# motion's contact tolerance is 5 mm, and each knot corrects the previous knot's error, so
+# drift does not add up over the knots). At 0.1 mm the fallback fired 15 times in one palm
+# label's last 400 knot QPs, and a shoulder ended at 1.64x its limit; at 1 mm a palm on a
+# wall beside a standing robot went over a torque limit that 2 mm (and 0.1 mm) kept.
+_ROWS_CONTACT_DRIFT = 2e-3
 
 
 @dataclass(frozen=True)

@@ -407,3 +407,38 @@ def test_a_palm_capture_whose_arm_swing_carries_more_momentum_than_the_bound(
     k = np.abs(res.motion_result.centroidal.angular_momentum).max(axis=0)
     assert np.any(k > k_max + 1.0), k
     assert res.residuals["consensus_angular"] <= 0.02
+
+
+def test_a_knot_keeps_its_torque_rows_while_its_contacts_drift_less_than_2_mm(
+    labeler: CaptureLabeler, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A sampled palm problem (``one_step_palm_same-1000-00003-0013``, test set, right
+    stance): with the knot QPs' torque rows the held contacts drift a fraction of a millimetre
+    a knot. When knots drifting more than 0.1 mm were tracked again without their rows
+    (labeler v5), a shoulder ended over its torque limit (``torque_limit``); allowed up to
+    2 mm (the motion's contact tolerance is 5 mm), the rows stay and the step captures at
+    0.4 s within the torque limits and with its contacts held."""
+    from capgen.kinodynamics import whole_body
+
+    problem = {
+        "motion": "one_step_palm_same",
+        "stance_foot": "right",
+        "stance_foot_pose": [
+            -1.5264881581653968, 1.7541614257597966, 0.2570624350917428,
+            0.2430511750512349, -0.15791330646367197, 3.0441247119859787,
+        ],
+        "com_position": [-1.4782591027728724, 1.7498215096532848, 1.014322604234788],
+        "linear_momentum": [14.82860996417883, -23.108866514086774, -5.155883223485772],
+        "capture_pose": [
+            -1.2305098798559042, 2.239509974997936, 1.0878798377995853,
+            3.141592653589793, 1.43556573840642, 0.768450644971708,
+        ],
+    }  # fmt: skip
+    res = labeler.label(problem)
+    assert res.captured is True and res.touchdown_s == pytest.approx(0.4)
+    assert res.residuals["torque_ratio"] <= 1.0
+    assert res.residuals["contact_error"] <= labeler.settings.optimizer.tol_contact
+    monkeypatch.setattr(whole_body, "_ROWS_CONTACT_DRIFT", 1e-4)
+    strict = CaptureLabeler(labeler.robot, labeler.settings).label(problem)
+    assert strict.captured is False
+    assert "torque_limit" in {reason for _, reason in strict.attempts}
