@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Build (or resume) the paper-scale data set: a 5,000-sample test set (seed 1000) and a
+# 100,000-sample training set (seed 0) per capture motion, labelled by a frozen clone of this
+# repository so that the labels of one data set all come from one commit.
+#
+#   scripts/paper_dataset.sh DATA_ROOT [REV]      # REV defaults to this checkout's HEAD
+#   nohup setsid scripts/paper_dataset.sh /work/data/capture-v6 9528b44 >> run.log 2>&1 &
+#
+# Layout: DATA_ROOT/code (the clone at REV with its own .venv), DATA_ROOT/{test,train}/<motion>/,
+# DATA_ROOT/mlflow.db (experiment capgen). Every step is resumable: rerun the same command after
+# a kill or a lost machine and only the missing shards are labelled. A clone at another commit
+# than REV is refused (a data set must not mix labeler versions).
+set -euo pipefail
+
+if [[ $# -lt 1 || $# -gt 2 ]]; then
+  echo "usage: $0 DATA_ROOT [REV]" >&2
+  exit 2
+fi
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+root="$(mkdir -p "$1" && cd "$1" && pwd)"
+rev="$(git -C "$here" rev-parse --verify "${2:-HEAD}^{commit}")"
+code="$root/code"
+
+if [[ ! -d "$code/.git" ]]; then
+  git clone --quiet --no-local "$here" "$code"
+  git -C "$code" checkout --quiet --detach "$rev"
+fi
+have="$(git -C "$code" rev-parse HEAD)"
+if [[ "$have" != "$rev" ]]; then
+  echo "error: $code is at ${have:0:7}, not ${rev:0:7}; use another DATA_ROOT for another commit" >&2
+  exit 2
+fi
+make -C "$code" venv >/dev/null
+
+py="$code/.venv/bin/python"
+tracking="sqlite:///$root/mlflow.db"
+# Zero-step first (fast), then every test set, then the one-step training sets.
+steps=(
+  "test zero_step 1000 5000"
+  "train zero_step 0 100000"
+  "test one_step_foot 1000 5000"
+  "test one_step_palm_same 1000 5000"
+  "test one_step_palm_opposite 1000 5000"
+  "train one_step_foot 0 100000"
+  "train one_step_palm_same 0 100000"
+  "train one_step_palm_opposite 0 100000"
+)
+cd "$root"
+for step in "${steps[@]}"; do
+  read -r split motion seed samples <<<"$step"
+  echo "$(date -u +%FT%TZ) $split $motion: $samples samples, seed $seed, code ${rev:0:7}"
+  "$py" -m workflows.generate motion="$motion" samples="$samples" seed="$seed" \
+    out="$root/$split" mlflow.tracking_uri="$tracking"
+  "$py" -m workflows.validate out="$root/$split"
+done
+echo "$(date -u +%FT%TZ) done"
