@@ -2,7 +2,7 @@ channels:
 - conda-forge
 dependencies:
 - python=3.11.7
-- pip<=26.3
+- pip<=26.3.1
 - pip:
   - mlflow==3.18.0
   - torch==2.13.0+cpu
