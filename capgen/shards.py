@@ -181,6 +181,39 @@ def _raw_values(problem: CaptureProblem) -> list[float]:
     return values
 
 
+def problems_from_table(table: pa.Table) -> list[CaptureProblem]:
+    """The capture problems of a shard's rows, rebuilt from its raw problem columns (the
+    inverse of :func:`build_shard_table`'s raw fields): to relabel stored samples with
+    another labeler version and compare, sample by sample."""
+    if table.num_rows == 0:
+        return []
+    motions = table.column("motion").to_pylist()
+    if len(set(motions)) != 1:
+        raise ShardError(f"a table of one motion is needed, got {sorted(set(motions))}")
+    motion = CaptureMotion(motions[0])
+    names = raw_column_names(motion.value)
+    missing = [name for name in names if name not in table.column_names]
+    if missing:
+        raise ShardError(f"raw problem columns missing: {missing}")
+    stance = table.column("stance_foot").to_pylist()
+    raw = np.column_stack([table.column(name).to_numpy() for name in names[1:]])
+    problems = []
+    for foot, row in zip(stance, raw, strict=True):
+        values = [float(x) for x in row]
+        problems.append(
+            CaptureProblem(
+                motion=motion,
+                stance_foot=foot,
+                stance_foot_pose=tuple(values[0:6]),
+                com_position=tuple(values[6:9]),
+                linear_momentum=tuple(values[9:12]),
+                angular_momentum=tuple(values[12:15]),
+                capture_pose=tuple(values[15:21]) if motion.is_one_step else None,
+            )
+        )
+    return problems
+
+
 def write_shard_atomic(table: pa.Table, path: Path) -> ShardFile:
     """Write ``table`` to ``path`` so that ``path`` only ever holds a whole shard.
 

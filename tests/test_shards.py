@@ -6,17 +6,22 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 import pytest
 from ray_fixtures import ray_session, standin_sampler
 
+from capgen.capture.labeler import CaptureResult
+from capgen.capture.problem import CaptureMotion, CaptureProblem
 from capgen.generation import GenerationSettings, generate
 from capgen.robot import load_robot_config
 from capgen.shards import (
     MANIFEST_NAME,
     ShardError,
+    build_shard_table,
+    problems_from_table,
     raw_column_names,
     read_manifest,
     remove_stale_temporaries,
@@ -67,6 +72,37 @@ def test_columns_name_frames_and_units() -> None:
     assert not schema.field("sample_id").nullable
     with pytest.raises(ShardError, match="differ from"):
         shard_schema("zero_step", ["com_position_in_world_z_m"])
+
+
+@pytest.mark.parametrize("motion", ["zero_step", "one_step_palm_opposite"])
+def test_the_problems_of_a_shard_are_rebuilt_from_its_raw_columns(motion: str) -> None:
+    kind = CaptureMotion(motion)
+    problems = [
+        CaptureProblem(
+            motion=kind,
+            stance_foot=foot,
+            stance_foot_pose=(0.1 * i, -0.2, 0.03, 0.1, -0.05, 1.0 + i),
+            com_position=(0.02, 0.1 * i, 0.87),
+            linear_momentum=(10.0 * i, -5.0, 1.5),
+            angular_momentum=(0.5, -0.25 * i, 0.125),
+            capture_pose=(0.3, 0.4, 0.9, 1.5, 0.0, -0.7 * i) if kind.is_one_step else None,
+        )
+        for i, foot in enumerate(("left", "right", "left"))
+    ]
+    names = ["feature_a"]
+    results = [CaptureResult(i == 1, "captured" if i == 1 else "x", solve_ms=1.0) for i in range(3)]
+    table = build_shard_table(
+        shard_schema(motion, names),
+        names,
+        [f"{motion}-0-00000-{i:04d}" for i in range(3)],
+        problems,
+        np.zeros((3, 1)),
+        results,
+        {},
+    )
+    assert problems_from_table(table) == problems
+    with pytest.raises(ShardError, match="raw problem columns missing"):
+        problems_from_table(table.drop_columns(["com_position_in_world_z_m"]))
 
 
 def test_atomic_write_replaces_whole_files_and_leaves_no_temporaries(tmp_path: Path) -> None:
