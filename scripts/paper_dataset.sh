@@ -51,6 +51,7 @@ for step in "${steps[@]}"; do
   echo "$(date -u +%FT%TZ) $split $motion: $samples samples, seed $seed, code ${rev:0:7}"
   "$py" -m workflows.generate motion="$motion" samples="$samples" seed="$seed" \
     out="$root/$split" mlflow.tracking_uri="$tracking"
-  "$py" -m workflows.validate out="$root/$split"
+  # Validate this motion only: a later motion of the same split may be partial.
+  "$py" -m workflows.validate out="$root/$split/$motion"
 done
 echo "$(date -u +%FT%TZ) done"
