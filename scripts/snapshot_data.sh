@@ -18,6 +18,14 @@ if [[ $# -lt 1 || $# -gt 2 ]]; then
 fi
 root="$1"
 interval="${2:-300}"
+if [[ ! -d "$root" ]]; then
+  echo "error: DATA_ROOT '$root' is not a folder: pass the data folder that generation writes" >&2
+  exit 2
+fi
+if [[ ! "$interval" =~ ^[1-9][0-9]*$ ]]; then
+  echo "error: INTERVAL_S '$interval' is not a positive whole number of seconds" >&2
+  exit 2
+fi
 cd "$root"
 if [[ ! -d .git ]]; then
   git init --quiet .

@@ -1,0 +1,97 @@
+"""The operations scripts under ``scripts/``: run for real on a temporary folder."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+pytestmark = pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+
+
+def _tracked(root: Path) -> set[str]:
+    out = subprocess.run(
+        ["git", "-C", str(root), "ls-files"], check=True, capture_output=True, text=True
+    )
+    return set(out.stdout.split())
+
+
+def _commits(root: Path) -> int:
+    out = subprocess.run(
+        ["git", "-C", str(root), "rev-list", "--count", "HEAD"], capture_output=True, text=True
+    )
+    return int(out.stdout) if out.returncode == 0 else 0
+
+
+def _wait_for(predicate: Callable[[], bool], timeout_s: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_snapshot_commits_finished_shards_and_skips_temporary_files(tmp_path: Path) -> None:
+    """A finished shard and its manifest are committed; a shard still being written
+    (``.tmp-*``, the name ``capgen.shards`` writes to) and the frozen clone are not; a shard
+    finished later lands in a later snapshot."""
+    motion = tmp_path / "test" / "zero_step"
+    motion.mkdir(parents=True)
+    (motion / "part-00000.parquet").write_bytes(b"finished shard")
+    (motion / "_manifest.json").write_text("{}")
+    (motion / ".tmp-part-00001-abc.parquet").write_bytes(b"half a shard")
+    (tmp_path / "code").mkdir()
+    (tmp_path / "code" / "README.md").write_text("frozen clone")
+    process = subprocess.Popen(
+        ["bash", str(SCRIPTS / "snapshot_data.sh"), str(tmp_path), "1"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        assert _wait_for(lambda: _commits(tmp_path) >= 1), "no snapshot within 30 s"
+        tracked = _tracked(tmp_path)
+        assert "test/zero_step/part-00000.parquet" in tracked
+        assert "test/zero_step/_manifest.json" in tracked
+        assert not any(".tmp-" in name for name in tracked)
+        assert not any(name.startswith("code/") for name in tracked)
+        (motion / "part-00001.parquet").write_bytes(b"finished later")
+        assert _wait_for(lambda: "test/zero_step/part-00001.parquet" in _tracked(tmp_path))
+    finally:
+        process.terminate()
+        process.wait(timeout=10)
+
+
+def test_snapshot_refuses_bad_arguments(tmp_path: Path) -> None:
+    """No folder, a missing folder or a bad interval: exit status 2, a message naming the
+    argument, and nothing created."""
+    result = subprocess.run(
+        ["bash", str(SCRIPTS / "snapshot_data.sh")], capture_output=True, text=True
+    )
+    assert result.returncode == 2
+    assert "usage" in result.stderr
+    missing = tmp_path / "missing"
+    result = subprocess.run(
+        ["bash", str(SCRIPTS / "snapshot_data.sh"), str(missing), "1"],
+        capture_output=True,
+        text=True,
+        timeout=10,
+    )
+    assert result.returncode == 2
+    assert "DATA_ROOT" in result.stderr
+    assert not missing.exists()
+    result = subprocess.run(
+        ["bash", str(SCRIPTS / "snapshot_data.sh"), str(tmp_path), "soon"],
+        capture_output=True,
+        text=True,
+        timeout=10,
+    )
+    assert result.returncode == 2
+    assert "INTERVAL_S" in result.stderr
+    assert not (tmp_path / ".git").exists()
