@@ -28,6 +28,7 @@ import time
 from datetime import datetime, timezone
 
 import ray
+from machine import cpu_model
 
 from capgen.capture.labeler import CaptureLabeler
 from capgen.generation import (
@@ -83,7 +84,11 @@ def main() -> None:
         "workers": args.workers,
         "efficiency": round(parallel / (args.workers * serial), 3),
         "driver_max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count()},
+        "machine": {
+            "platform": platform.platform(),
+            "cpu_model": cpu_model(),
+            "cpu_count": os.cpu_count(),
+        },
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     if args.json:

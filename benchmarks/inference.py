@@ -22,6 +22,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 import torch
+from machine import cpu_model
 
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from captrain.inference import CapturabilityModel
@@ -72,7 +73,11 @@ def main() -> None:
         "queries_per_s": round(1024 / t_big, 1),
         "batch_300_ms": round(t_small * 1e3, 4),
         "threads": 1,
-        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count()},
+        "machine": {
+            "platform": platform.platform(),
+            "cpu_model": cpu_model(),
+            "cpu_count": os.cpu_count(),
+        },
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     if args.json:

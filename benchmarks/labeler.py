@@ -35,6 +35,7 @@ from dataclasses import dataclass  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
+from machine import cpu_model  # noqa: E402
 from problems import benchmark_problems  # noqa: E402
 
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
@@ -122,6 +123,7 @@ def _machine(cpu: int | None) -> dict[str, Any]:
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        "cpu_model": cpu_model(),
         "python": platform.python_version(),
         "cpu_count": os.cpu_count(),
         "pinned_cpu": cpu,

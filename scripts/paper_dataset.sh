@@ -34,17 +34,17 @@ make -C "$code" venv >/dev/null
 
 py="$code/.venv/bin/python"
 tracking="sqlite:///$root/mlflow.db"
-# Each motion's test set before its training set; the foot step (the planner's main option)
-# before the palms; the zero-step training set last, because its shipped model exists already.
+# Each motion's test set before its training set; zero-step first (its set takes about an
+# hour, a one-step set many), then the foot step (the planner's main option), then the palms.
 steps=(
   "test zero_step 1000 5000"
   "test one_step_foot 1000 5000"
+  "train zero_step 0 100000"
   "train one_step_foot 0 100000"
   "test one_step_palm_same 1000 5000"
   "test one_step_palm_opposite 1000 5000"
   "train one_step_palm_same 0 100000"
   "train one_step_palm_opposite 0 100000"
-  "train zero_step 0 100000"
 )
 cd "$root"
 for step in "${steps[@]}"; do
