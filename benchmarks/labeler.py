@@ -3,8 +3,9 @@
 Labels ``--n`` seeded problems per motion (see ``benchmarks/problems.py``) with the default
 ``CaptureSettings`` (the fidelity floor: dt 0.1 s, at least 3 dynamics/kinematics iterations,
 every touch-down time tried in order, early exit on), after 3 uncounted warm-up labels per
-motion. Progress and a summary line per motion go to stderr; with ``--json`` the last line of
-stdout is one JSON object::
+motion (of the problems after the measured ones, so that no measured problem is in the
+optimiser's cache of fitted initial states when timing starts). Progress and a summary line
+per motion go to stderr; with ``--json`` the last line of stdout is one JSON object::
 
     {"robot", "n", "seed", "qp_backend", "machine", "date", "settings",
      "motions": {motion: {"median_ms", "p90_ms", "captured_fraction", "error_fraction",
@@ -90,11 +91,25 @@ def _log(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
+def warmup_and_measured(
+    motion: str, n: int, seed: int, mass: float
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """``(warm_up, measured)``: the first ``n`` benchmark problems are measured; the warm-up
+    labels are the ``WARMUP_LABELS`` problems after them, so that the optimiser's cache of
+    fitted initial states holds none of the measured problems when timing starts (the first
+    ``k`` problems of a motion do not depend on ``n``, see ``problems.py``)."""
+    problems = benchmark_problems(motion, n + WARMUP_LABELS, seed, mass)
+    return problems[n:], problems[:n]
+
+
 def run_motion(
-    labeler: CaptureLabeler, problems: list[dict[str, Any]], motion: str
+    labeler: CaptureLabeler,
+    problems: list[dict[str, Any]],
+    motion: str,
+    warm_up: list[dict[str, Any]],
 ) -> MotionFigures:
-    """Label ``problems`` (after uncounted warm-up labels) and collect the figures."""
-    for problem in problems[:WARMUP_LABELS]:
+    """Label ``warm_up`` (uncounted), then ``problems``, and collect the figures."""
+    for problem in warm_up:
         labeler.label_safely(problem)
     solve_ms: list[float] = []
     captured: list[bool | None] = []
@@ -183,8 +198,8 @@ def main(argv: list[str] | None = None) -> None:
         "motions": {},
     }
     for motion in args.motions:
-        problems = benchmark_problems(motion, args.n, args.seed, robot.mass)
-        figures = run_motion(labeler, problems, motion).summary()
+        warm_up, problems = warmup_and_measured(motion, args.n, args.seed, robot.mass)
+        figures = run_motion(labeler, problems, motion, warm_up).summary()
         _log(_summary_line(motion, figures))
         report["motions"][motion] = figures
         report[motion] = {k: figures[k] for k in ("median_ms", "p90_ms", "captured_fraction")}

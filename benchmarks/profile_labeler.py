@@ -1,17 +1,19 @@
 """Where a capture label's time goes: the compiled QP solvers against the code around them.
 
 Labels ``--n`` benchmark problems per motion (``benchmarks/problems.py``, as
-``benchmarks/labeler.py`` does, after 3 uncounted warm-up labels) on one core with a wall-clock
-timer around each stage of the labeler, and reports each stage's own time (time inside it,
-less the time of the stages it calls), per label:
+``benchmarks/labeler.py`` does, after the same 3 uncounted warm-up labels) on one core with a
+wall-clock timer around each stage of the labeler, and reports each stage's own time (time
+inside it, less the time of the stages it calls), per label:
 
 - ``centroidal_qp_solve``: PIQP / ProxSuite set-up and solve of the centroidal QPs;
 - ``centroidal_qp_build``: assembly of those QPs (and their reordering for the solver);
 - ``centroidal_sqp``: the rest of the SQP (linearisation, residuals, convergence tests);
-- ``knot_qp_solve``: the whole-body knot QPs (ProxSuite dense, PIQP dense with torque rows);
+- ``knot_qp_solve``: every whole-body velocity QP (ProxSuite dense, PIQP dense with torque
+  rows): those of the knots and those of the initial-state and touch-down pose fits;
 - ``whole_body``: the rest of the whole-body tracking (Pinocchio kinematics, Jacobians, the
   knot QPs' matrices, joint bounds);
-- ``initial_state``, ``swing_paths``, ``torques`` (torque maps, rows, inverse dynamics);
+- ``initial_state``, ``swing_paths`` (the pose fits, less their velocity QPs), ``torques``
+  (torque maps, rows, inverse dynamics);
 - ``other``: everything else (problem parsing, canonical frames, checks, result).
 
 cProfile is not used: it misses the bound methods of the solvers' pybind11 classes and the
@@ -22,7 +24,7 @@ of stdout is::
 
     {"n", "seed", "machine", "date", motion: {"labels", "wall_ms" (mean), "median_ms",
      "median_solver_ms", "median_solver_share", "stages_ms": {stage: mean ms per label},
-     "calls_per_label": {stage: calls}}, ...}
+     "calls_per_label": {timed callable: calls}}, ...}
 
 (``median_solver_ms``: the median over labels of the two solver stages' time;
 ``median_solver_share``: the median of each label's solver time over its wall time.)
@@ -45,14 +47,14 @@ import functools  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import types  # noqa: E402
 from collections import defaultdict  # noqa: E402
 from collections.abc import Callable, Iterator  # noqa: E402
 from contextlib import contextmanager  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
-from labeler import WARMUP_LABELS, _machine, _pin_to_one_core  # noqa: E402
-from problems import benchmark_problems  # noqa: E402
+from labeler import _machine, _pin_to_one_core, warmup_and_measured  # noqa: E402
 
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
 from capgen.capture.problem import MOTIONS  # noqa: E402
@@ -82,8 +84,8 @@ SOLVER_STAGES = ("centroidal_qp_solve", "knot_qp_solve")
 
 
 class StageClock:
-    """Own wall time and call count per stage; nested stages are subtracted from their
-    callers, so the stages and ``other`` add up to the total."""
+    """Own wall time per stage and call count per timed callable; nested stages are
+    subtracted from their callers, so the stages and ``other`` add up to the total."""
 
     def __init__(self) -> None:
         self.seconds: dict[str, float] = defaultdict(float)
@@ -103,7 +105,7 @@ class StageClock:
                 elapsed = time.perf_counter() - t0
                 inner = self._inner.pop()
                 self.seconds[stage] += elapsed - inner
-                self.calls[stage] += 1
+                self.calls[function.__qualname__] += 1
                 if self._inner:
                     self._inner[-1] += elapsed
 
@@ -117,8 +119,20 @@ class StageClock:
 
 @contextmanager
 def instrumented(clock: StageClock) -> Iterator[None]:
-    """Every callable of :data:`STAGES` timed by ``clock`` while inside; restored after."""
-    originals = [(owner, name, owner.__dict__[name]) for _, owner, name in STAGES]
+    """Every callable of :data:`STAGES` timed by ``clock`` while inside; restored after.
+
+    Only plain functions defined on their owner can be wrapped (a staticmethod, classmethod
+    or inherited attribute would need its own handling): anything else is refused by name.
+    """
+    originals = []
+    for _, owner, name in STAGES:
+        original = vars(owner).get(name)
+        if not isinstance(original, types.FunctionType):
+            raise TypeError(
+                f"STAGES entry {getattr(owner, '__name__', owner)}.{name} is "
+                f"{type(original).__name__}, not a plain function defined there"
+            )
+        originals.append((owner, name, original))
     try:
         for (stage, owner, name), (_, _, original) in zip(STAGES, originals, strict=True):
             setattr(owner, name, clock.timed(stage, original))
@@ -128,21 +142,25 @@ def instrumented(clock: StageClock) -> Iterator[None]:
             setattr(owner, name, original)
 
 
-def profile_motion(labeler: CaptureLabeler, problems: list[dict[str, Any]]) -> dict[str, Any]:
-    """Label ``problems`` with every stage timed; per-label figures."""
+def profile_motion(
+    labeler: CaptureLabeler, problems: list[dict[str, Any]], warm_up: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """Label ``warm_up`` (uncounted), then ``problems`` with every stage timed; per-label
+    figures."""
     clock = StageClock()
     with instrumented(clock):
-        for problem in problems[:WARMUP_LABELS]:
+        for problem in warm_up:
             labeler.label_safely(problem)
         clock.reset()
         label_ms, solver_ms = [], []
         t0 = time.perf_counter()
         for problem in problems:
-            before = sum(clock.seconds[stage] for stage in SOLVER_STAGES)
+            before = sum(clock.seconds.get(stage, 0.0) for stage in SOLVER_STAGES)
             t1 = time.perf_counter()
             labeler.label_safely(problem)
             label_ms.append((time.perf_counter() - t1) * 1e3)
-            solver_ms.append((sum(clock.seconds[s] for s in SOLVER_STAGES) - before) * 1e3)
+            after = sum(clock.seconds.get(stage, 0.0) for stage in SOLVER_STAGES)
+            solver_ms.append((after - before) * 1e3)
         wall = time.perf_counter() - t0
     n = len(problems)
     stages = dict(clock.seconds)
@@ -155,7 +173,7 @@ def profile_motion(labeler: CaptureLabeler, problems: list[dict[str, Any]]) -> d
         "median_solver_ms": round(float(np.median(solver_ms)), 2),
         "median_solver_share": round(float(np.median(np.divide(solver_ms, label_ms))), 3),
         "stages_ms": {stage: round(seconds / n * 1e3, 2) for stage, seconds in ordered},
-        "calls_per_label": {stage: round(c / n, 1) for stage, c in sorted(clock.calls.items())},
+        "calls_per_label": {name: round(c / n, 1) for name, c in sorted(clock.calls.items())},
     }
 
 
@@ -182,7 +200,8 @@ def main(argv: list[str] | None = None) -> None:
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }
     for motion in args.motions:
-        figures = profile_motion(labeler, benchmark_problems(motion, args.n, args.seed, robot.mass))
+        warm_up, problems = warmup_and_measured(motion, args.n, args.seed, robot.mass)
+        figures = profile_motion(labeler, problems, warm_up)
         report[motion] = figures
         stages = ", ".join(f"{g} {ms}" for g, ms in figures["stages_ms"].items())
         print(

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
+import sqlite3
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -38,34 +42,78 @@ def _wait_for(predicate: Callable[[], bool], timeout_s: float = 30.0) -> bool:
     return False
 
 
+@contextmanager
+def _snapshotting(root: Path, interval_s: int = 1) -> Iterator[None]:
+    """``snapshot_data.sh root interval_s`` running in its own process group while inside;
+    the whole group (bash, and any git or sleep it started) is killed after."""
+    process = subprocess.Popen(
+        ["bash", str(SCRIPTS / "snapshot_data.sh"), str(root), str(interval_s)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        yield
+    finally:
+        os.killpg(process.pid, signal.SIGTERM)
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait(timeout=10)
+
+
+def _git(root: Path, *args: str) -> None:
+    subprocess.run(["git", "-C", str(root), *args], check=True, capture_output=True)
+
+
 def test_snapshot_commits_finished_shards_and_skips_temporary_files(tmp_path: Path) -> None:
     """A finished shard and its manifest are committed; a shard still being written
-    (``.tmp-*``, the name ``capgen.shards`` writes to) and the frozen clone are not; a shard
+    (``.tmp-*``, the name ``capgen.shards`` writes to), the frozen clone (a repository of its
+    own) and the live MLflow store are not, but a consistent copy of the store is; a shard
     finished later lands in a later snapshot."""
     motion = tmp_path / "test" / "zero_step"
     motion.mkdir(parents=True)
     (motion / "part-00000.parquet").write_bytes(b"finished shard")
     (motion / "_manifest.json").write_text("{}")
     (motion / ".tmp-part-00001-abc.parquet").write_bytes(b"half a shard")
-    (tmp_path / "code").mkdir()
-    (tmp_path / "code" / "README.md").write_text("frozen clone")
-    process = subprocess.Popen(
-        ["bash", str(SCRIPTS / "snapshot_data.sh"), str(tmp_path), "1"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
-    try:
+    clone = tmp_path / "code"
+    clone.mkdir()
+    _git(clone, "init", "--quiet")
+    (clone / "README.md").write_text("frozen clone")
+    with sqlite3.connect(tmp_path / "mlflow.db") as store:
+        store.execute("create table runs (name text)")
+        store.execute("insert into runs values ('generate-zero_step')")
+    with _snapshotting(tmp_path):
         assert _wait_for(lambda: _commits(tmp_path) >= 1), "no snapshot within 30 s"
         tracked = _tracked(tmp_path)
         assert "test/zero_step/part-00000.parquet" in tracked
         assert "test/zero_step/_manifest.json" in tracked
-        assert not any(".tmp-" in name for name in tracked)
-        assert not any(name.startswith("code/") for name in tracked)
+        assert not any(".tmp" in name for name in tracked)
+        assert not any(name == "code" or name.startswith("code/") for name in tracked)
+        assert "mlflow.db" not in tracked
+        assert "mlflow-snapshot.db" in tracked
+        with sqlite3.connect(tmp_path / "mlflow-snapshot.db") as copy:
+            assert copy.execute("select name from runs").fetchall() == [("generate-zero_step",)]
         (motion / "part-00001.parquet").write_bytes(b"finished later")
         assert _wait_for(lambda: "test/zero_step/part-00001.parquet" in _tracked(tmp_path))
-    finally:
-        process.terminate()
-        process.wait(timeout=10)
+
+
+def test_snapshot_commits_in_a_repository_without_a_git_identity(tmp_path: Path) -> None:
+    """A data folder that is already a repository, with no user name or e-mail configured
+    and a ``.gitignore`` of its own, still gets snapshots, and its ignore rules are extended
+    rather than trusted."""
+    _git(tmp_path, "init", "--quiet")
+    (tmp_path / ".gitignore").write_text("*.log\n")
+    (tmp_path / "part-00000.parquet").write_bytes(b"finished shard")
+    (tmp_path / ".tmp-part-00001-abc.parquet").write_bytes(b"half a shard")
+    (tmp_path / "run.log").write_text("progress")
+    with _snapshotting(tmp_path):
+        assert _wait_for(lambda: _commits(tmp_path) >= 1), "no snapshot within 30 s"
+    tracked = _tracked(tmp_path)
+    assert "part-00000.parquet" in tracked
+    assert not any(".tmp" in name for name in tracked)
+    assert "run.log" not in tracked
 
 
 def test_snapshot_refuses_bad_arguments(tmp_path: Path) -> None:
