@@ -319,6 +319,10 @@ class ShardRecord:
         not_captured: Rows labelled ``False``.
         unlabelled: Rows with ``captured`` null.
         node_id: Ray node that computed it (``None`` if unknown).
+        cpu_model: CPU model of the process that labelled it (``None`` if unknown): labels
+            are deterministic on one machine but not bit-for-bit across CPU families (one
+            of 5,000 one-step labels differed between an Intel Xeon and an AMD EPYC VM,
+            docs/benchmarks.md), so a dataset resumed on other hardware says so.
         seconds: Wall time of the task [s] (``None`` when not computed by this run).
         code_version: :func:`code_version` of the run that labelled it (from the file's
             metadata), so that a dataset resumed by newer code says so.
@@ -332,11 +336,30 @@ class ShardRecord:
     not_captured: int
     unlabelled: int
     node_id: str | None = None
+    cpu_model: str | None = None
     seconds: float | None = None
     code_version: str | None = None
 
 
-def _record_of(path: Path, index: int, node_id: str | None, seconds: float | None) -> ShardRecord:
+def cpu_model() -> str | None:
+    """This machine's CPU model name from ``/proc/cpuinfo`` (``None`` where there is none)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip() or None
+    except OSError:
+        pass
+    return None
+
+
+def _record_of(
+    path: Path,
+    index: int,
+    node_id: str | None,
+    seconds: float | None,
+    cpu: str | None = None,
+) -> ShardRecord:
     captured = pq.read_table(path, columns=["captured"]).column(0).to_pylist()
     metadata = pq.read_schema(path).metadata or {}
     labelled_by = metadata.get(shards.META_CODE_VERSION.encode())
@@ -349,6 +372,7 @@ def _record_of(path: Path, index: int, node_id: str | None, seconds: float | Non
         not_captured=sum(1 for c in captured if c is False),
         unlabelled=sum(1 for c in captured if c is None),
         node_id=node_id,
+        cpu_model=cpu,
         seconds=seconds,
         code_version=None if labelled_by is None else labelled_by.decode(),
     )
@@ -388,6 +412,7 @@ def run_shard(
         not_captured=sum(1 for c in captured if c is False),
         unlabelled=sum(1 for c in captured if c is None),
         node_id=node,
+        cpu_model=cpu_model(),
         seconds=time.perf_counter() - t0,
         code_version=spec.code_version,
     )
@@ -534,7 +559,9 @@ def _prepare(
         path = motion_dir / spec.file_name
         if shards.check_shard(path, columns, spec.ids, digest) is None:
             old = previous.get(spec.index, {})
-            plan.records[spec.index] = _record_of(path, spec.index, old.get("node_id"), None)
+            plan.records[spec.index] = _record_of(
+                path, spec.index, old.get("node_id"), None, old.get("cpu_model")
+            )
             plan.skipped.append(spec.index)
     # complete already when every shard is there: a later motion of the same run that fails
     # must not leave this one flagged unfinished

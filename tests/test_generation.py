@@ -36,6 +36,7 @@ from capgen.generation import (
     GenerationSettings,
     Sampler,
     config_hash,
+    cpu_model,
     default_featuriser,
     generate,
     label_shard,
@@ -163,6 +164,8 @@ def test_generation_on_ray_is_deterministic_and_valid(ray_session: str, tmp_path
     manifest = read_manifest(a / "zero_step")
     assert manifest["totals"]["captured"] == motion.captured
     assert all(s["node_id"] for s in manifest["shards"])
+    # which CPU labelled each shard (labels are not bit-for-bit equal across CPU families)
+    assert {s["cpu_model"] for s in manifest["shards"]} == {cpu_model()}
     # lineage: which code labelled each shard (a resumed dataset would list several)
     assert manifest["code_versions"] == [summary.code_version]
     assert {s["code_version"] for s in manifest["shards"]} == {summary.code_version}
@@ -386,6 +389,9 @@ def test_cli_run_tracks_in_a_local_store_and_resumes(ray_session: str, tmp_path:
     _check_mlflow_run(uri, _last_run_id(uri), 12)
     again = generate_cli.run(cfg, sampler=standin_sampler())
     assert again.motions[0].skipped == (0, 1, 2) and again.computed_samples == 0
+    # a skipped shard keeps the record of the machine that labelled it
+    shards_after = read_manifest(tmp_path / "data" / "zero_step")["shards"]
+    assert all(s["node_id"] and s["cpu_model"] == cpu_model() for s in shards_after)
     run = mlflow.MlflowClient(uri).get_run(_last_run_id(uri))
     assert run.data.metrics["shards_skipped"] == 3
     assert first.motions[0].config_hash == again.motions[0].config_hash
