@@ -28,7 +28,6 @@ import time
 from datetime import datetime, timezone
 
 import ray
-from machine import cpu_model
 
 from capgen.capture.labeler import CaptureLabeler
 from capgen.generation import (
@@ -40,6 +39,7 @@ from capgen.generation import (
     label_shard,
     plan_shards,
 )
+from capgen.machine import cpu_model
 from capgen.robot import load_robot, load_robot_config
 
 
@@ -86,7 +86,7 @@ def main() -> None:
         "driver_max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "machine": {
             "platform": platform.platform(),
-            "cpu_model": cpu_model(),
+            "cpu_model": cpu_model() or platform.machine(),
             "cpu_count": os.cpu_count(),
         },
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),

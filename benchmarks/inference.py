@@ -22,9 +22,9 @@ from datetime import datetime, timezone
 
 import numpy as np
 import torch
-from machine import cpu_model
 
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
+from capgen.machine import cpu_model
 from captrain.inference import CapturabilityModel
 from captrain.model import CapturabilityClassifier, ClassifierSpec
 
@@ -75,7 +75,7 @@ def main() -> None:
         "threads": 1,
         "machine": {
             "platform": platform.platform(),
-            "cpu_model": cpu_model(),
+            "cpu_model": cpu_model() or platform.machine(),
             "cpu_count": os.cpu_count(),
         },
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),

@@ -36,12 +36,12 @@ from dataclasses import dataclass  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
-from machine import cpu_model  # noqa: E402
 from problems import benchmark_problems  # noqa: E402
 
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
 from capgen.capture.problem import MOTIONS  # noqa: E402
 from capgen.kinodynamics.optimizer import KinoDynamicSettings  # noqa: E402
+from capgen.machine import cpu_model  # noqa: E402
 from capgen.robot import load_robot, load_robot_config  # noqa: E402
 
 WARMUP_LABELS = 3
@@ -138,7 +138,7 @@ def _machine(cpu: int | None) -> dict[str, Any]:
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
-        "cpu_model": cpu_model(),
+        "cpu_model": cpu_model() or platform.machine(),
         "python": platform.python_version(),
         "cpu_count": os.cpu_count(),
         "pinned_cpu": cpu,
@@ -156,22 +156,38 @@ def _table(report: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
-def _parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def problem_set_parser(description: str, default_n: int) -> argparse.ArgumentParser:
+    """The options that choose the benchmark problems (``--json``, ``--n``, ``--seed``,
+    ``--robot``, ``--motions``), shared by the labeler benchmarks."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
-    parser.add_argument("--n", type=int, default=200, help="problems per motion (default 200)")
+    parser.add_argument(
+        "--n", type=int, default=default_n, help=f"problems per motion (default {default_n})"
+    )
     parser.add_argument("--seed", type=int, default=0, help="root seed of the problem set")
     parser.add_argument("--robot", default="talos", help="robot config name (default talos)")
     parser.add_argument(
         "--motions", nargs="+", choices=MOTIONS, default=list(MOTIONS), help="motions to time"
     )
-    parser.add_argument(
-        "--qp-backend", default="piqp", choices=("piqp", "proxsuite"), help="centroidal QPs"
-    )
+    return parser
+
+
+def parse_problem_set(
+    parser: argparse.ArgumentParser, argv: list[str] | None
+) -> argparse.Namespace:
+    """Parse ``argv`` with ``parser``, refusing ``--n`` below 1 by name."""
     args = parser.parse_args(argv)
     if args.n < 1:
         parser.error(f"--n must be >= 1, got {args.n}")
     return args
+
+
+def _parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = problem_set_parser(__doc__.splitlines()[0], default_n=200)
+    parser.add_argument(
+        "--qp-backend", default="piqp", choices=("piqp", "proxsuite"), help="centroidal QPs"
+    )
+    return parse_problem_set(parser, argv)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -41,7 +41,6 @@ import os
 for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
-import argparse  # noqa: E402
 import datetime  # noqa: E402
 import functools  # noqa: E402
 import json  # noqa: E402
@@ -54,10 +53,15 @@ from contextlib import contextmanager  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
-from labeler import _machine, _pin_to_one_core, warmup_and_measured  # noqa: E402
+from labeler import (  # noqa: E402
+    _machine,
+    _pin_to_one_core,
+    parse_problem_set,
+    problem_set_parser,
+    warmup_and_measured,
+)
 
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
-from capgen.capture.problem import MOTIONS  # noqa: E402
 from capgen.kinodynamics import centroidal_problem, centroidal_qp, optimizer, whole_body  # noqa: E402
 from capgen.robot import load_robot, load_robot_config  # noqa: E402
 
@@ -179,17 +183,8 @@ def profile_motion(
 
 def main(argv: list[str] | None = None) -> None:
     """Run the profile; see the module docstring."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
-    parser.add_argument("--n", type=int, default=30, help="problems per motion (default 30)")
-    parser.add_argument("--seed", type=int, default=0, help="root seed of the problem set")
-    parser.add_argument("--robot", default="talos", help="robot config name (default talos)")
-    parser.add_argument(
-        "--motions", nargs="+", choices=MOTIONS, default=list(MOTIONS), help="motions"
-    )
-    args = parser.parse_args(argv)
-    if args.n < 1:
-        parser.error(f"--n must be >= 1, got {args.n}")
+    parser = problem_set_parser(__doc__.splitlines()[0], default_n=30)
+    args = parse_problem_set(parser, argv)
     cpu = _pin_to_one_core()
     robot = load_robot(load_robot_config(args.robot))
     labeler = CaptureLabeler(robot, CaptureSettings())

@@ -40,6 +40,7 @@ from capgen import shards
 from capgen.capture.labeler import CaptureLabeler, CaptureResult, CaptureSettings
 from capgen.capture.problem import MOTIONS, CaptureMotion, CaptureProblem
 from capgen.errors import CapgenError
+from capgen.machine import cpu_model
 from capgen.robot import RobotConfig, RobotModel, load_robot
 
 #: Environment of every generation task: one thread per worker process (one core each,
@@ -319,10 +320,8 @@ class ShardRecord:
         not_captured: Rows labelled ``False``.
         unlabelled: Rows with ``captured`` null.
         node_id: Ray node that computed it (``None`` if unknown).
-        cpu_model: CPU model of the process that labelled it (``None`` if unknown): labels
-            are deterministic on one machine but not bit-for-bit across CPU families (one
-            of 5,000 one-step labels differed between an Intel Xeon and an AMD EPYC VM,
-            docs/benchmarks.md), so a dataset resumed on other hardware says so.
+        cpu_model: CPU model of the process that labelled it (``None`` if unknown; see
+            :func:`capgen.machine.cpu_model`), so a dataset resumed on other hardware says so.
         seconds: Wall time of the task [s] (``None`` when not computed by this run).
         code_version: :func:`code_version` of the run that labelled it (from the file's
             metadata), so that a dataset resumed by newer code says so.
@@ -339,18 +338,6 @@ class ShardRecord:
     cpu_model: str | None = None
     seconds: float | None = None
     code_version: str | None = None
-
-
-def cpu_model() -> str | None:
-    """This machine's CPU model name from ``/proc/cpuinfo`` (``None`` where there is none)."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as info:
-            for line in info:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip() or None
-    except OSError:
-        pass
-    return None
 
 
 def _record_of(

@@ -36,12 +36,12 @@ from capgen.generation import (
     GenerationSettings,
     Sampler,
     config_hash,
-    cpu_model,
     default_featuriser,
     generate,
     label_shard,
     plan_shards,
 )
+from capgen.machine import cpu_model
 from capgen.robot import RobotModel, load_robot_config
 from capgen.shards import MANIFEST_NAME, read_manifest, validate_dataset
 from workflows import generate as generate_cli

@@ -119,27 +119,20 @@ def test_snapshot_commits_in_a_repository_without_a_git_identity(tmp_path: Path)
 def test_snapshot_refuses_bad_arguments(tmp_path: Path) -> None:
     """No folder, a missing folder or a bad interval: exit status 2, a message naming the
     argument, and nothing created."""
-    result = subprocess.run(
-        ["bash", str(SCRIPTS / "snapshot_data.sh")], capture_output=True, text=True
-    )
+
+    def snapshot(*args: str) -> subprocess.CompletedProcess[str]:
+        command = ["bash", str(SCRIPTS / "snapshot_data.sh"), *args]
+        return subprocess.run(command, capture_output=True, text=True, timeout=10)
+
+    result = snapshot()
     assert result.returncode == 2
     assert "usage" in result.stderr
     missing = tmp_path / "missing"
-    result = subprocess.run(
-        ["bash", str(SCRIPTS / "snapshot_data.sh"), str(missing), "1"],
-        capture_output=True,
-        text=True,
-        timeout=10,
-    )
+    result = snapshot(str(missing), "1")
     assert result.returncode == 2
     assert "DATA_ROOT" in result.stderr
     assert not missing.exists()
-    result = subprocess.run(
-        ["bash", str(SCRIPTS / "snapshot_data.sh"), str(tmp_path), "soon"],
-        capture_output=True,
-        text=True,
-        timeout=10,
-    )
+    result = snapshot(str(tmp_path), "soon")
     assert result.returncode == 2
     assert "INTERVAL_S" in result.stderr
     assert not (tmp_path / ".git").exists()
