@@ -24,9 +24,9 @@ code="$root/code"
 if [[ ! -d "$code/.git" ]]; then
   git clone --quiet --no-local --no-checkout "$here" "$code"
 fi
-# A clone with no commit checked out yet (a run stopped right after cloning) gets REV now.
-if ! git -C "$code" rev-parse --verify --quiet HEAD >/dev/null \
-  || [[ -z "$(git -C "$code" ls-files | head -1)" ]]; then
+# A clone with nothing checked out yet (this run's, or one stopped right after cloning) gets
+# REV now; one with files is judged below.
+if [[ -z "$(git -C "$code" ls-files | head -1)" ]]; then
   git -C "$code" checkout --quiet --detach "$rev"
 fi
 have="$(git -C "$code" rev-parse HEAD)"
