@@ -10,6 +10,13 @@ not depend on shard order.
 The split is by a hash of ``sample_id``: a sample is in validation when the first 8 bytes of
 ``sha256(sample_id)``, read as a fraction of ``2**64``, are below ``val_fraction``. It is
 stable across runs and machines and does not move a sample when the dataset grows.
+
+Two identities are kept. ``content_sha256`` is that of the shard files (lineage: exactly
+these bytes). ``examples_sha256`` (:func:`examples_sha256`) is that of what a metric is
+computed on: the labelled rows' sample ids, features and labels, whatever else the shards
+hold. Two generations of the same test set whose labels agree have the same examples hash
+even though their shards differ (``solve_ms`` timings, the machine's name); the champion
+rule of :mod:`captrain.registry` compares models on it.
 """
 
 from __future__ import annotations
@@ -41,7 +48,9 @@ class LabelledData:
         dropped_null: Rows dropped because ``captured`` was null.
         manifest_sha256: SHA-256 of the motion's ``_manifest.json`` (empty if in memory).
         content_sha256: SHA-256 of the shard hashes listed in the manifest: the identity
-            of the data, whatever the manifest's other entries.
+            of the data files, whatever the manifest's other entries.
+        examples_sha256: :func:`examples_sha256` of the rows kept: the identity of what a
+            test metric is computed on.
     """
 
     motion: str
@@ -52,6 +61,7 @@ class LabelledData:
     dropped_null: int = 0
     manifest_sha256: str = ""
     content_sha256: str = ""
+    examples_sha256: str = ""
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -67,6 +77,7 @@ class LabelledData:
             self.dropped_null,
             self.manifest_sha256,
             self.content_sha256,
+            self.examples_sha256,
         )
 
 
@@ -101,16 +112,55 @@ def load_motion(root: Path, motion: str) -> LabelledData:
         [table.column(n).to_numpy().astype(np.float64) for n in names]
     ).reshape(len(keep), len(names))
     shard_hashes = "\n".join(str(e["sha256"]) for e in manifest["shards"])
+    sample_ids = np.asarray(table.column("sample_id").to_pylist(), dtype=str)[keep]
+    labels = np.asarray(captured[keep], dtype=bool)
     return LabelledData(
         motion=motion,
         feature_names=names,
-        sample_ids=np.asarray(table.column("sample_id").to_pylist(), dtype=str)[keep],
+        sample_ids=sample_ids,
         features=features[keep],
-        labels=np.asarray(captured[keep], dtype=bool),
+        labels=labels,
         dropped_null=int((~keep).sum()),
         manifest_sha256=file_sha256(folder / MANIFEST_NAME),
         content_sha256=hashlib.sha256(shard_hashes.encode()).hexdigest(),
+        examples_sha256=examples_sha256(sample_ids, features[keep], labels, names),
     )
+
+
+#: Decimals the features are rounded to before :func:`examples_sha256` hashes them. The
+#: features are in m, rad and kg m/s, so 1e-6 is far below any physical difference, and far
+#: above the last-bit differences that vectorised ``sin``/``cos`` give on different CPU
+#: families (a regenerated test set must keep its identity).
+EXAMPLES_HASH_DECIMALS = 6
+
+
+def examples_sha256(
+    sample_ids: npt.ArrayLike,
+    features: npt.ArrayLike,
+    labels: npt.ArrayLike,
+    feature_names: tuple[str, ...] | list[str],
+) -> str:
+    """SHA-256 of labelled examples: the feature names, then per sample (in ``sample_id``
+    order, so shard order does not matter) its id, its features rounded to
+    :data:`EXAMPLES_HASH_DECIMALS` decimals, and its label.
+
+    Timings and every other shard column are left out on purpose: this is the identity a test
+    accuracy belongs to.
+    """
+    ids = np.asarray(sample_ids, dtype=str)
+    x = np.asarray(features, dtype=np.float64).reshape(len(ids), len(feature_names))
+    y = np.asarray(labels, dtype=bool).reshape(len(ids))
+    if len(set(ids.tolist())) != len(ids):
+        raise ValueError("examples_sha256: sample ids must be unique")
+    order = np.argsort(ids, kind="stable")
+    # + 0.0 turns the -0.0 that rounding leaves of tiny negatives into 0.0 (same bytes).
+    rounded = np.round(x[order], EXAMPLES_HASH_DECIMALS) + 0.0
+    digest = hashlib.sha256()
+    digest.update("\t".join(feature_names).encode() + b"\n")
+    digest.update("\n".join(ids[order].tolist()).encode() + b"\n")
+    digest.update(rounded.astype("<f8").tobytes())
+    digest.update(y[order].astype(np.uint8).tobytes())
+    return digest.hexdigest()
 
 
 def validation_mask(sample_ids: npt.ArrayLike, val_fraction: float) -> npt.NDArray[np.bool_]:

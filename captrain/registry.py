@@ -7,15 +7,20 @@ version carries the tags ``test_accuracy``, ``test_set_sha256``, ``feature_schem
 and ``motion``.
 
 Champion rule: the alias moves to the new version only if its test accuracy is at least
-``floor`` and at least the current champion's on the same test set (same
-``test_set_sha256``). A champion scored on another test set cannot be compared, so the alias
-stays; the decision and its reason are returned (and tagged on the run by the caller).
+``floor`` and at least the current champion's on the same test set. ``test_set_sha256`` is
+the test set's :func:`captrain.data.examples_sha256` (ids, features, labels; not timings).
+When the champion was scored on another test set (or under an older hash), the caller may
+pass a ``score_champion`` function that scores it on this one; without it, or when the
+champion cannot be scored (its feature schema is not today's), the two are not comparable
+and the alias stays. The decision and its reason are returned (and tagged on the run by the
+caller).
 """
 
 from __future__ import annotations
 
 import importlib.metadata
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +31,7 @@ from mlflow import MlflowClient
 from mlflow.exceptions import MlflowException
 from mlflow.models import infer_signature
 
+from captrain.errors import CaptrainError
 from captrain.model import CapturabilityClassifier, save_classifier
 from captrain.pyfunc import ARTIFACT_KEY, CapturabilityPyfunc
 
@@ -33,11 +39,13 @@ CHAMPION = "champion"
 TAG_ACCURACY = "test_accuracy"
 TAG_TEST_SHA = "test_set_sha256"
 #: Run tags of a training run that identify its data: the training dataset's manifest and
-#: content hashes, the test dataset's manifest hash and its content hash (``test_set_sha256``).
+#: content (shard files) hashes, the test dataset's manifest and content hashes, and the test
+#: examples' hash (``test_set_sha256``, :func:`captrain.data.examples_sha256`).
 DATASET_HASH_TAGS = (
     "dataset_manifest_sha256",
     "dataset_content_sha256",
     "test_manifest_sha256",
+    "test_content_sha256",
     TAG_TEST_SHA,
 )
 _PREFIX = "capturability-"
@@ -130,6 +138,13 @@ class PromotionDecision:
     promoted: bool
     reason: str
     previous_version: str | None
+    #: The champion's accuracy on this test set when it had to be scored again, else None.
+    champion_rescored_accuracy: float | None = None
+
+
+#: Scores a registered version (its number) on the caller's test set: its accuracy. Raises
+#: :class:`~captrain.errors.CaptrainError` or ``MlflowException`` when it cannot.
+ChampionScorer = Callable[[str], float]
 
 
 def champion_version(client: MlflowClient, name: str) -> str | None:
@@ -147,6 +162,7 @@ def promote_if_better(
     test_accuracy: float,
     test_set_sha256: str,
     floor: float,
+    score_champion: ChampionScorer | None = None,
 ) -> PromotionDecision:
     """Apply the champion rule (module doc) and move the alias when it allows."""
     current = champion_version(client, name)
@@ -154,25 +170,44 @@ def promote_if_better(
         return PromotionDecision(
             False, f"test accuracy {test_accuracy:.4f} is below the floor {floor:.4f}", current
         )
+    rescored: float | None = None
+    where = "on the same test set"
     if current is not None:
         tags = client.get_model_version(name, current).tags
-        if tags.get(TAG_TEST_SHA) != test_set_sha256:
-            return PromotionDecision(
-                False,
-                f"champion v{current} was scored on test set {tags.get(TAG_TEST_SHA)}, this "
-                f"model on {test_set_sha256}: not comparable; promote by hand if intended",
-                current,
-            )
-        best = float(tags.get(TAG_ACCURACY, "nan"))
+        if tags.get(TAG_TEST_SHA) == test_set_sha256:
+            best = float(tags.get(TAG_ACCURACY, "nan"))
+        else:
+            elsewhere = f"champion v{current} was scored on test set {tags.get(TAG_TEST_SHA)}"
+            if score_champion is None:
+                return PromotionDecision(
+                    False,
+                    f"{elsewhere}, this model on {test_set_sha256}: not comparable; promote "
+                    "by hand if intended",
+                    current,
+                )
+            try:
+                best = rescored = float(score_champion(current))
+            except (CaptrainError, MlflowException) as error:
+                return PromotionDecision(
+                    False,
+                    f"{elsewhere} and cannot be scored on this one ({error}): not "
+                    "comparable; promote by hand if intended",
+                    current,
+                )
+            where = "re-scored on this test set"
         if not test_accuracy >= best:
             return PromotionDecision(
                 False,
                 f"test accuracy {test_accuracy:.4f} is below champion v{current}'s {best:.4f} "
-                "on the same test set",
+                + where,
                 current,
+                rescored,
             )
     client.set_registered_model_alias(name, CHAMPION, version)
-    why = "no champion yet" if current is None else f"at least champion v{current}'s accuracy"
+    if current is None:
+        why = "no champion yet"
+    else:
+        why = f"at least champion v{current}'s {best:.4f} {where}"
     return PromotionDecision(
-        True, f"test accuracy {test_accuracy:.4f} >= floor {floor:.4f}, {why}", current
+        True, f"test accuracy {test_accuracy:.4f} >= floor {floor:.4f}, {why}", current, rescored
     )

@@ -70,8 +70,13 @@ def write_synthetic_dataset(
     shard_size: int = 100,
     null_fraction: float = 0.05,
     rule: SyntheticRule | None = None,
+    code_version: str = "synthetic",
 ) -> Path:
-    """Write ``root/<motion>/part-*.parquet`` and ``_manifest.json``; returns the folder."""
+    """Write ``root/<motion>/part-*.parquet`` and ``_manifest.json``; returns the folder.
+
+    ``code_version`` goes into the file metadata and the manifest only: two datasets that
+    differ in it hold the same examples in different shard bytes (a regenerated test set).
+    """
     rule = rule or default_rule(motion)
     names = feature_names(CaptureMotion(motion))
     schema = shards.shard_schema(motion, names)
@@ -81,7 +86,7 @@ def write_synthetic_dataset(
         shards.META_SCHEMA_VERSION: shards.SHARD_SCHEMA_VERSION,
         shards.META_FEATURE_SCHEMA_VERSION: str(FEATURE_SCHEMA_VERSION),
         shards.META_CONFIG_HASH: config_hash,
-        shards.META_CODE_VERSION: "synthetic",
+        shards.META_CODE_VERSION: code_version,
         shards.META_ROBOT: "synthetic",
         shards.META_MOTION: motion,
     }
@@ -120,7 +125,7 @@ def write_synthetic_dataset(
         "shard_size": shard_size,
         "robot": "synthetic",
         "config_hash": config_hash,
-        "code_version": "synthetic",
+        "code_version": code_version,
         "columns": shards.schema_to_json(schema),
         "complete": True,
         "shards": entries,

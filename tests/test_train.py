@@ -23,8 +23,9 @@ from mlflow import MlflowClient
 from omegaconf import OmegaConf
 from ray_fixtures import ray_session
 
-from captrain.data import load_motion, split, validation_mask
-from captrain.errors import InvalidDatasetError
+from captrain.data import examples_sha256, load_motion, split, validation_mask
+from captrain.errors import CaptrainError, InvalidDatasetError
+from captrain.inference import CapturabilityModel
 from captrain.metrics import (
     brier_score,
     classification_report,
@@ -32,7 +33,7 @@ from captrain.metrics import (
     roc_auc,
     wilson_interval,
 )
-from captrain.registry import CHAMPION, registered_name
+from captrain.registry import CHAMPION, promote_if_better, registered_name
 from captrain.synthetic import write_synthetic_dataset
 from captrain.train import TrainSettings, train
 from workflows import train as train_cli
@@ -103,6 +104,45 @@ def test_load_drops_and_counts_null_labels(datasets: tuple[Path, Path]) -> None:
     assert data.features.shape == (len(data), 8)
     assert list(data.sample_ids) == sorted(data.sample_ids)
     assert len(data.manifest_sha256) == len(data.content_sha256) == 64
+
+
+def test_examples_hash_is_the_identity_of_ids_features_and_labels() -> None:
+    names = ("a", "b")
+    ids = np.array(["s-2", "s-0", "s-1"])
+    x = np.array([[0.1, -0.2], [1.0, 2.0], [-1e-9, 3.0]])
+    y = np.array([True, False, True])
+    h = examples_sha256(ids, x, y, names)
+    assert len(h) == 64
+    # Shard order does not matter; last-bit noise and a rounded -0.0 do not either.
+    order = np.array([2, 0, 1])
+    assert examples_sha256(ids[order], x[order], y[order], names) == h
+    assert examples_sha256(ids, x * (1 + 1e-13), y, names) == h
+    x_zero = x.copy()
+    x_zero[2, 0] = 0.0
+    assert examples_sha256(ids, x_zero, y, names) == h
+    # What a metric is computed on does.
+    assert examples_sha256(ids, x, ~y, names) != h
+    x_moved = x.copy()
+    x_moved[0, 1] += 1e-4
+    assert examples_sha256(ids, x_moved, y, names) != h
+    assert examples_sha256(np.array(["s-2", "s-0", "s-9"]), x, y, names) != h
+    assert examples_sha256(ids, x, y, ("b", "a")) != h
+    assert examples_sha256(ids[:2], x[:2], y[:2], names) != h
+    with pytest.raises(ValueError, match="unique"):
+        examples_sha256(np.array(["s", "s", "t"]), x, y, names)
+
+
+def test_regenerated_test_set_keeps_its_examples_hash(tmp_path: Path) -> None:
+    """Same seed, other code version in the shard metadata (as a regeneration on another
+    machine writes other timings): other files, the same examples."""
+    write_synthetic_dataset(tmp_path / "a", samples=120, seed=5, shard_size=60)
+    write_synthetic_dataset(tmp_path / "b", samples=120, seed=5, shard_size=60, code_version="x")
+    write_synthetic_dataset(tmp_path / "c", samples=120, seed=6, shard_size=60)
+    a, b, c = (load_motion(tmp_path / k, "zero_step") for k in "abc")
+    assert a.content_sha256 != b.content_sha256
+    assert a.examples_sha256 == b.examples_sha256
+    assert a.examples_sha256 != c.examples_sha256
+    assert a.examples_sha256 == examples_sha256(a.sample_ids, a.features, a.labels, a.feature_names)
 
 
 def test_split_is_stable_disjoint_and_by_sample_id(datasets: tuple[Path, Path]) -> None:
@@ -249,6 +289,65 @@ def test_tracked_run_registers_champion_and_worse_model_does_not_take_it(
         _cfg(datasets, uri, max_epochs=1, learning_rate=1e-7, accuracy_floor=0.99)
     )
     assert third.promotion is not None and "below the floor" in third.promotion.reason
+
+
+def test_champion_scored_on_another_test_set_is_scored_again_on_this_one(
+    datasets: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A champion from another test set is compared on this one: a worse model is refused with
+    the champion's re-scored accuracy, a good one is promoted."""
+    other = tmp_path / "other_test"
+    write_synthetic_dataset(other, samples=300, seed=3, shard_size=150)
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri, uri)
+    name = registered_name("zero_step")
+    (first,) = train_cli.run(_cfg(datasets, uri))
+    assert first.promotion is not None and first.promotion.promoted
+
+    (worse,) = train_cli.run(
+        _cfg((datasets[0], other), uri, max_epochs=1, learning_rate=1e-7, accuracy_floor=0.0)
+    )
+    assert worse.promotion is not None and not worse.promotion.promoted
+    assert "re-scored on this test set" in worse.promotion.reason
+    rescored = worse.promotion.champion_rescored_accuracy
+    assert rescored is not None and rescored > worse.result.test.accuracy
+    # The champion's accuracy on the other set, by hand, is what the rule used.
+    test = load_motion(other, "zero_step")
+    champion = CapturabilityModel.load(f"models:/{name}/1", tracking_uri=uri)
+    by_hand = classification_report(test.labels, champion.predict_proba(test.features))
+    assert rescored == pytest.approx(by_hand.accuracy)
+    metrics = client.get_run(worse.run_id).data.metrics
+    assert metrics["promotion.champion_rescored_accuracy"] == pytest.approx(rescored)
+
+    # The champion's own config and seed: the same weights, so exactly its accuracy (>=).
+    (same,) = train_cli.run(_cfg((datasets[0], other), uri, accuracy_floor=0.0))
+    assert same.result.test.accuracy == pytest.approx(rescored)
+    assert same.promotion is not None and same.promotion.promoted
+    assert "re-scored on this test set" in same.promotion.reason
+    assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "3"
+
+
+def test_champion_that_cannot_be_scored_is_not_comparable(
+    datasets: tuple[Path, Path], tmp_path: Path
+) -> None:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    train_cli.run(_cfg(datasets, uri))
+    client = MlflowClient(uri, uri)
+    name = registered_name("zero_step")
+    (second,) = train_cli.run(_cfg(datasets, uri, accuracy_floor=0.0))
+    assert second.model.version == "2"
+
+    def cannot(version: str) -> float:
+        raise CaptrainError(f"v{version} has feature schema 0")
+
+    decision = promote_if_better(client, name, "2", 1.0, "another-test-set", 0.5, cannot)
+    assert not decision.promoted and "cannot be scored" in decision.reason
+    assert "feature schema 0" in decision.reason and "not comparable" in decision.reason
+    without = promote_if_better(client, name, "2", 1.0, "another-test-set", 0.5)
+    assert not without.promoted and "not comparable" in without.reason
+    assert str(client.get_model_version_by_alias(name, CHAMPION).version) == str(
+        decision.previous_version
+    )
 
 
 def test_invalid_dataset_stops_before_any_run(tmp_path: Path) -> None:

@@ -12,9 +12,10 @@ per-epoch losses and accuracies, the test metrics with 95 % Wilson intervals, RO
 score and ECE, the figures, the normalisation statistics and the dataset hashes; the model
 is logged as a pyfunc, registered as ``capturability-<motion>`` and made ``champion`` by
 :func:`captrain.registry.promote_if_better` (the run is tagged with the decision and its
-reason). Runs end and torch's thread count is restored whatever happens, so Hydra multirun
-jobs in one process do not leak into each other. ``cap-ship`` copies a registered version
-into ``models/<motion>/``.
+reason; a champion scored on another test set is scored again on this one first, and that
+accuracy is logged as ``promotion.champion_rescored_accuracy``). Runs end and torch's
+thread count is restored whatever happens, so Hydra multirun jobs in one process do not leak
+into each other. ``cap-ship`` copies a registered version into ``models/<motion>/``.
 """
 
 from __future__ import annotations
@@ -37,9 +38,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from capgen.capture.problem import MOTIONS
 from captrain.data import LabelledData, load_motion, motion_dir_of
+from captrain.errors import ModelNotFoundError
+from captrain.inference import CapturabilityModel
+from captrain.metrics import classification_report
 from captrain.plots import save_figures
 from captrain.registry import (
     TAG_TEST_SHA,
+    ChampionScorer,
     LoggedModel,
     PromotionDecision,
     log_classifier,
@@ -169,14 +174,15 @@ def _train_motion(
         "dataset_manifest_sha256": data.manifest_sha256,
         "dataset_content_sha256": data.content_sha256,
         "test_manifest_sha256": test.manifest_sha256,
-        TAG_TEST_SHA: test.content_sha256,
+        "test_content_sha256": test.content_sha256,
+        TAG_TEST_SHA: test.examples_sha256,
     }
     mlflow.set_tags(hashes)
     _log_artifacts(result, hashes, data.motion)
     name = registered_name(data.motion) if cfg.register else None
     tags = version_tags(
         result.test.accuracy,
-        test.content_sha256,
+        test.examples_sha256,
         data.motion,
         result.classifier.spec.feature_schema_version,
     )
@@ -189,8 +195,9 @@ def _train_motion(
             name,
             model.version,
             result.test.accuracy,
-            test.content_sha256,
+            test.examples_sha256,
             cfg.accuracy_floor,
+            score_champion=champion_scorer(name, test, settings.threshold),
         )
         mlflow.set_tags(
             {
@@ -199,7 +206,29 @@ def _train_motion(
                 "promotion.reason": promotion.reason,
             }
         )
+        if promotion.champion_rescored_accuracy is not None:
+            mlflow.log_metric(
+                "promotion.champion_rescored_accuracy", promotion.champion_rescored_accuracy
+            )
     return MotionOutcome(data.motion, "", result, model, promotion)
+
+
+def champion_scorer(name: str, test: LabelledData, threshold: float) -> ChampionScorer:
+    """Scores a version of ``name`` on ``test`` (accuracy at ``threshold``), for a champion
+    that was scored on another test set: the champion rule then compares like with like.
+    Loading checks the version's feature schema against today's (a
+    :class:`~captrain.errors.FeatureSchemaError` makes the two not comparable)."""
+
+    def score(version: str) -> float:
+        model = CapturabilityModel.load(
+            f"models:/{name}/{version}", tracking_uri=mlflow.get_tracking_uri()
+        )
+        if model.resolved.source != "registry":
+            raise ModelNotFoundError(f"models:/{name}/{version} is not in the registry")
+        probabilities = model.predict_proba(test.features)
+        return classification_report(test.labels, probabilities, threshold).accuracy
+
+    return score
 
 
 #: Epochs between two progress lines on stderr (every epoch still goes to MLflow).
