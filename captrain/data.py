@@ -163,18 +163,41 @@ def examples_sha256(
     return digest.hexdigest()
 
 
-def validation_mask(sample_ids: npt.ArrayLike, val_fraction: float) -> npt.NDArray[np.bool_]:
-    """``True`` for the samples in validation (hash of ``sample_id``, see the module doc)."""
-    if not 0.0 < val_fraction < 1.0:
-        raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")
-    limit = val_fraction * 2.0**64
+def _hash_fraction_below(
+    sample_ids: npt.ArrayLike, fraction: float, salt: str
+) -> npt.NDArray[np.bool_]:
+    """``True`` where the first 8 bytes of ``sha256(salt + sample_id)``, as a fraction of
+    ``2**64``, are below ``fraction``."""
+    limit = fraction * 2.0**64
     return np.array(
         [
-            int.from_bytes(hashlib.sha256(str(s).encode()).digest()[:8], "big") < limit
+            int.from_bytes(hashlib.sha256(f"{salt}{s}".encode()).digest()[:8], "big") < limit
             for s in np.asarray(sample_ids)
         ],
         dtype=bool,
     )
+
+
+def validation_mask(sample_ids: npt.ArrayLike, val_fraction: float) -> npt.NDArray[np.bool_]:
+    """``True`` for the samples in validation (hash of ``sample_id``, see the module doc)."""
+    if not 0.0 < val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")
+    return _hash_fraction_below(sample_ids, val_fraction, "")
+
+
+#: Salt of the hash :func:`subset_mask` selects by (independent of the validation hash).
+SUBSET_SALT = "subset:"
+
+
+def subset_mask(sample_ids: npt.ArrayLike, fraction: float) -> npt.NDArray[np.bool_]:
+    """``True`` for the samples a training on ``fraction`` of a dataset uses (learning
+    curves): by a salted hash of ``sample_id``, so the subsets are nested (the 10 % subset is
+    inside the 30 % one), stable, and split into train and validation as the whole is."""
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"train_fraction must be in (0, 1], got {fraction}")
+    if fraction == 1.0:
+        return np.ones(len(np.asarray(sample_ids)), dtype=bool)
+    return _hash_fraction_below(sample_ids, fraction, SUBSET_SALT)
 
 
 def split(data: LabelledData, val_fraction: float) -> tuple[LabelledData, LabelledData]:

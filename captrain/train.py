@@ -18,7 +18,7 @@ from scipy.optimize import minimize_scalar
 from torch import nn
 
 from capgen.features import FEATURE_SCHEMA_VERSION
-from captrain.data import LabelledData, split
+from captrain.data import LabelledData, split, subset_mask
 from captrain.errors import CaptrainError
 from captrain.metrics import ClassificationReport, classification_report
 from captrain.model import CapturabilityClassifier, ClassifierSpec
@@ -36,6 +36,8 @@ class TrainSettings:
         max_epochs: Epochs at most per member.
         patience: Epochs without a better validation loss before stopping.
         val_fraction: Share of ``sample_id`` hashes in validation.
+        train_fraction: Share of the dataset used at all (:func:`captrain.data.subset_mask`,
+            for learning curves; 1: all of it), split as the whole would be.
         ensemble: Member networks K (their mean probability is used).
         calibrate: Fit the temperature on the validation split.
         threshold: Probability at or above which a problem is predicted captured.
@@ -49,10 +51,22 @@ class TrainSettings:
     max_epochs: int = 200
     patience: int = 10
     val_fraction: float = 0.2
+    train_fraction: float = 1.0
     ensemble: int = 1
     calibrate: bool = True
     threshold: float = 0.5
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.train_fraction <= 1.0:
+            raise ValueError(
+                f"train_fraction: {self.train_fraction} is not in (0, 1]; give the share of "
+                "the dataset to train on, e.g. train_fraction=0.3 (1: all of it)"
+            )
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(
+                f"val_fraction: {self.val_fraction} is not in (0, 1); e.g. val_fraction=0.2"
+            )
 
 
 @dataclass(frozen=True)
@@ -106,6 +120,8 @@ def train(
         raise CaptrainError(
             f"test features {test_data.feature_names} differ from {data.feature_names}"
         )
+    if settings.train_fraction != 1.0:
+        data = data.subset(subset_mask(data.sample_ids, settings.train_fraction))
     train_split, val_split = split(data, settings.val_fraction)
     if len(train_split) == 0 or len(val_split) == 0:
         raise CaptrainError(f"{len(data)} rows give an empty train or validation split")

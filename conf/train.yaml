@@ -17,6 +17,8 @@ max_epochs: 200           # [-] per member
 patience: 30              # [-] epochs without a better validation loss (10 stopped the 100k
                           # zero-step run at epoch 89; 30: best epoch 112, accuracy 96.8 -> 97.1 %)
 val_fraction: 0.2         # [-] share of sample_id hashes in validation
+train_fraction: 1.0       # [-] share of the dataset used at all (nested subsets by a salted
+                          # sample_id hash, for learning curves), split as the whole would be
 ensemble: 1               # [-] K networks, mean probability
 calibrate: true           # temperature scaling on the validation split
 threshold: 0.5            # [-] predicted captured when probability >= threshold

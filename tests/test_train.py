@@ -23,7 +23,7 @@ from mlflow import MlflowClient
 from omegaconf import OmegaConf
 from ray_fixtures import ray_session
 
-from captrain.data import examples_sha256, load_motion, split, validation_mask
+from captrain.data import examples_sha256, load_motion, split, subset_mask, validation_mask
 from captrain.errors import CaptrainError, InvalidDatasetError
 from captrain.inference import CapturabilityModel
 from captrain.metrics import (
@@ -156,6 +156,39 @@ def test_split_is_stable_disjoint_and_by_sample_id(datasets: tuple[Path, Path]) 
     assert np.array_equal(
         validation_mask(ids, 0.25), validation_mask(data.sample_ids, 0.25)[::-1][:50]
     )
+
+
+def test_training_subsets_are_nested_stable_and_split_like_the_whole(
+    datasets: tuple[Path, Path],
+) -> None:
+    data = load_motion(datasets[0], "zero_step")
+    small, large = subset_mask(data.sample_ids, 0.3), subset_mask(data.sample_ids, 0.6)
+    assert not (small & ~large).any()  # nested
+    assert 0.2 < small.mean() < 0.4 and 0.5 < large.mean() < 0.7
+    assert subset_mask(data.sample_ids, 1.0).all()
+    ids = data.sample_ids[::-1][:50]
+    assert np.array_equal(subset_mask(ids, 0.3), small[::-1][:50])
+    # Not the validation hash: the subset holds train and validation samples alike.
+    val = validation_mask(data.sample_ids, 0.2)
+    assert 0.1 < val[small].mean() < 0.3
+    with pytest.raises(ValueError, match=r"train_fraction must be in \(0, 1\]"):
+        subset_mask(data.sample_ids, 0.0)
+    with pytest.raises(ValueError, match=r"train_fraction: 1\.5 is not in"):
+        TrainSettings(train_fraction=1.5)
+
+
+def test_train_fraction_trains_on_that_share(datasets: tuple[Path, Path], tmp_path: Path) -> None:
+    data, test = load_motion(datasets[0], "zero_step"), load_motion(datasets[1], "zero_step")
+    short = replace(FAST, max_epochs=2, train_fraction=0.5)
+    result = train(short, data, test)
+    kept = subset_mask(data.sample_ids, 0.5)
+    assert result.n_train + result.n_val == kept.sum() < len(data)
+    assert result.n_val == validation_mask(data.sample_ids[kept], short.val_fraction).sum()
+    # A bad fraction stops cap-train before any run (no store is created).
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    with pytest.raises(ValueError, match=r"train_fraction: 0\.0 is not in"):
+        train_cli.run(_cfg(datasets, uri, train_fraction=0.0))
+    assert not (tmp_path / "mlflow.db").exists()
 
 
 def test_invalid_shard_is_refused_naming_the_file(tmp_path: Path) -> None:

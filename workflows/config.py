@@ -206,6 +206,8 @@ class TrainConfig:
         max_epochs: Epochs at most per member [-].
         patience: Epochs without a better validation loss before stopping [-].
         val_fraction: Share of ``sample_id`` hashes in validation [-].
+        train_fraction: Share of the dataset used at all, by a salted ``sample_id`` hash
+            (nested subsets for learning curves; 1: all) [-].
         ensemble: Member networks K, their mean probability is used [-].
         calibrate: Temperature scaling on the validation split.
         threshold: Probability from which a problem is predicted captured [-].
@@ -227,6 +229,7 @@ class TrainConfig:
     max_epochs: int = 200
     patience: int = 30
     val_fraction: float = 0.2
+    train_fraction: float = 1.0
     ensemble: int = 1
     calibrate: bool = True
     threshold: float = 0.5

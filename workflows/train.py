@@ -91,6 +91,7 @@ def settings_of(cfg: TrainConfig) -> TrainSettings:
         max_epochs=cfg.max_epochs,
         patience=cfg.patience,
         val_fraction=cfg.val_fraction,
+        train_fraction=cfg.train_fraction,
         ensemble=cfg.ensemble,
         calibrate=cfg.calibrate,
         threshold=cfg.threshold,
