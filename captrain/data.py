@@ -67,17 +67,19 @@ class LabelledData:
         return len(self.labels)
 
     def subset(self, mask: npt.NDArray[np.bool_]) -> LabelledData:
-        """The rows where ``mask`` is true (hashes and counts kept)."""
+        """The rows where ``mask`` is true: the file hashes and counts are the whole
+        dataset's, ``examples_sha256`` is that of the rows kept."""
+        ids, x, y = self.sample_ids[mask], self.features[mask], self.labels[mask]
         return LabelledData(
             self.motion,
             self.feature_names,
-            self.sample_ids[mask],
-            self.features[mask],
-            self.labels[mask],
+            ids,
+            x,
+            y,
             self.dropped_null,
             self.manifest_sha256,
             self.content_sha256,
-            self.examples_sha256,
+            examples_sha256(ids, x, y, self.feature_names),
         )
 
 
@@ -130,7 +132,9 @@ def load_motion(root: Path, motion: str) -> LabelledData:
 #: Decimals the features are rounded to before :func:`examples_sha256` hashes them. The
 #: features are in m, rad and kg m/s, so 1e-6 is far below any physical difference, and far
 #: above the last-bit differences that vectorised ``sin``/``cos`` give on different CPU
-#: families (a regenerated test set must keep its identity).
+#: families, so a regenerated test set almost always keeps its identity (a value within one
+#: ulp of a rounding boundary can still tip: the champion rule then scores the champion again,
+#: it does not compare wrongly).
 EXAMPLES_HASH_DECIMALS = 6
 
 
@@ -140,9 +144,11 @@ def examples_sha256(
     labels: npt.ArrayLike,
     feature_names: tuple[str, ...] | list[str],
 ) -> str:
-    """SHA-256 of labelled examples: the feature names, then per sample (in ``sample_id``
-    order, so shard order does not matter) its id, its features rounded to
-    :data:`EXAMPLES_HASH_DECIMALS` decimals, and its label.
+    """SHA-256 of labelled examples, the samples taken in ``sample_id`` order (so shard order
+    does not matter). Bytes hashed, in order: the feature names joined by tabs and a newline;
+    the ids joined by newlines and a newline; the ``(n, d)`` features rounded to
+    :data:`EXAMPLES_HASH_DECIMALS` decimals as row-major little-endian float64 (``-0.0`` as
+    ``0.0``, every NaN as ``numpy.nan``); the labels as one byte each (0 or 1).
 
     Timings and every other shard column are left out on purpose: this is the identity a test
     accuracy belongs to.
@@ -155,6 +161,7 @@ def examples_sha256(
     order = np.argsort(ids, kind="stable")
     # + 0.0 turns the -0.0 that rounding leaves of tiny negatives into 0.0 (same bytes).
     rounded = np.round(x[order], EXAMPLES_HASH_DECIMALS) + 0.0
+    rounded[np.isnan(rounded)] = np.nan  # one bit pattern for every NaN
     digest = hashlib.sha256()
     digest.update("\t".join(feature_names).encode() + b"\n")
     digest.update("\n".join(ids[order].tolist()).encode() + b"\n")

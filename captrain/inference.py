@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import re
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,8 +89,12 @@ class CapturabilityModel:
         *,
         tracking_uri: str | None = None,
         shipped_dir: Path = SHIPPED_DIR,
+        fallback: bool = True,
     ) -> CapturabilityModel:
-        """Load by registry URI or local path (see the module doc)."""
+        """Load by registry URI or local path (see the module doc). With ``fallback=False`` a
+        registry URI the registry cannot resolve is a :class:`ModelNotFoundError` instead of
+        the shipped copy. A registry version is downloaded into a temporary folder that is
+        removed once the model is in memory (nothing is left behind with a remote store)."""
         text = str(uri_or_path)
         match = _MODELS_URI.match(text)
         if match is None:
@@ -101,24 +106,32 @@ class CapturabilityModel:
         name = match["name"]
         resolved = _resolve(text, name, match["alias"], match["version"], tracking_uri)
         if resolved is None:
+            if not fallback:
+                raise ModelNotFoundError(
+                    f"{text}: not in the registry at {tracking_uri or mlflow.get_tracking_uri()}"
+                )
             motion = motion_of_registered(name)
-            fallback = Path(shipped_dir) / motion
-            if not fallback.is_dir():
+            shipped = Path(shipped_dir) / motion
+            if not shipped.is_dir():
                 raise ModelNotFoundError(
                     f"{text}: not in the registry at {tracking_uri or mlflow.get_tracking_uri()} "
-                    f"and no shipped model at {fallback}"
+                    f"and no shipped model at {shipped}"
                 )
-            model = cls(_load_folder(fallback), _resolved_folder(text, "shipped", fallback, name))
+            model = cls(_load_folder(shipped), _resolved_folder(text, "shipped", shipped, name))
             if model.motion != motion:
                 raise ModelNotFoundError(
-                    f"{text}: the shipped model at {fallback} is a {model.motion} model, not "
+                    f"{text}: the shipped model at {shipped} is a {model.motion} model, not "
                     f"{motion}; ship the right one with `cap-ship motion={motion}`"
                 )
             return model
         client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
         source = client.get_model_version_download_uri(name, str(resolved.version))
-        local = mlflow.artifacts.download_artifacts(artifact_uri=source, tracking_uri=tracking_uri)
-        return cls(_load_folder(Path(local)), resolved)
+        with tempfile.TemporaryDirectory(prefix="capturability-") as tmp:
+            local = mlflow.artifacts.download_artifacts(
+                artifact_uri=source, dst_path=tmp, tracking_uri=tracking_uri
+            )
+            classifier = _load_folder(Path(local))
+        return cls(classifier, resolved)
 
 
 def _resolve(

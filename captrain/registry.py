@@ -9,16 +9,18 @@ and ``motion``.
 Champion rule: the alias moves to the new version only if its test accuracy is at least
 ``floor`` and at least the current champion's on the same test set. ``test_set_sha256`` is
 the test set's :func:`captrain.data.examples_sha256` (ids, features, labels; not timings).
-When the champion was scored on another test set (or under an older hash), the caller may
-pass a ``score_champion`` function that scores it on this one; without it, or when the
-champion cannot be scored (its feature schema is not today's), the two are not comparable
-and the alias stays. The decision and its reason are returned (and tagged on the run by the
-caller).
+When the champion was scored on another test set (or under an older hash), or its accuracy
+tag is missing, the caller may pass a ``score_champion`` function that scores it on this one
+(at the caller's threshold); without it, or when the champion cannot be scored (its feature
+schema is not today's), the two are not comparable and the alias stays. A recorded accuracy
+is compared as recorded (at the threshold of the champion's own run). The decision and its
+reason are returned (and tagged on the run by the caller).
 """
 
 from __future__ import annotations
 
 import importlib.metadata
+import math
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -142,9 +144,18 @@ class PromotionDecision:
     champion_rescored_accuracy: float | None = None
 
 
-#: Scores a registered version (its number) on the caller's test set: its accuracy. Raises
-#: :class:`~captrain.errors.CaptrainError` or ``MlflowException`` when it cannot.
+#: Scores a registered version (its number) on the caller's test set, at the caller's
+#: threshold: its accuracy. Raises :class:`~captrain.errors.CaptrainError` (or
+#: ``MlflowException``) when it cannot; :func:`promote_if_better` catches only those two.
 ChampionScorer = Callable[[str], float]
+
+
+def _finite_or_nan(text: str | None) -> float:
+    """A tag's float, NaN when it is missing or not a number."""
+    try:
+        return float(text) if text is not None else math.nan
+    except ValueError:
+        return math.nan
 
 
 def champion_version(client: MlflowClient, name: str) -> str | None:
@@ -166,18 +177,23 @@ def promote_if_better(
 ) -> PromotionDecision:
     """Apply the champion rule (module doc) and move the alias when it allows."""
     current = champion_version(client, name)
-    if test_accuracy < floor:
+    if not (math.isfinite(test_accuracy) and test_accuracy >= floor):
         return PromotionDecision(
             False, f"test accuracy {test_accuracy:.4f} is below the floor {floor:.4f}", current
         )
+    if current == str(version):
+        return PromotionDecision(False, f"v{version} is already champion", current)
     rescored: float | None = None
     where = "on the same test set"
     if current is not None:
         tags = client.get_model_version(name, current).tags
-        if tags.get(TAG_TEST_SHA) == test_set_sha256:
-            best = float(tags.get(TAG_ACCURACY, "nan"))
-        else:
-            elsewhere = f"champion v{current} was scored on test set {tags.get(TAG_TEST_SHA)}"
+        best = _finite_or_nan(tags.get(TAG_ACCURACY))
+        if tags.get(TAG_TEST_SHA) != test_set_sha256 or not math.isfinite(best):
+            elsewhere = (
+                f"champion v{current} was scored on test set {tags.get(TAG_TEST_SHA)}"
+                if tags.get(TAG_TEST_SHA) != test_set_sha256
+                else f"champion v{current} has no usable {TAG_ACCURACY} tag"
+            )
             if score_champion is None:
                 return PromotionDecision(
                     False,
@@ -194,7 +210,16 @@ def promote_if_better(
                     "comparable; promote by hand if intended",
                     current,
                 )
+            if not math.isfinite(best):
+                return PromotionDecision(
+                    False,
+                    f"{elsewhere} and scores {best} on this one: not comparable; promote by "
+                    "hand if intended",
+                    current,
+                )
             where = "re-scored on this test set"
+            if tags.get(TAG_TEST_SHA) == test_set_sha256:
+                where += f" (no usable {TAG_ACCURACY} tag)"
         if not test_accuracy >= best:
             return PromotionDecision(
                 False,

@@ -11,7 +11,9 @@ model. A folder holds:
 - ``metrics.json``: ``run_id``, ``metrics`` (every metric of the training run that logged it,
   last value: test accuracy, precision and recall with 95 % Wilson intervals, ROC AUC, Brier
   score, ECE, row counts, ...; non-finite values as ``null``) and ``dataset`` (the run's
-  dataset hashes, :data:`captrain.registry.DATASET_HASH_TAGS`, ``test_set_sha256`` included);
+  dataset hashes, :data:`captrain.registry.DATASET_HASH_TAGS`, ``test_set_sha256`` included;
+  in a folder shipped before ``test_content_sha256`` existed, ``test_set_sha256`` is the older
+  hash of the test shard files, not :func:`captrain.data.examples_sha256`);
 - ``params.json``: the run's parameters as logged (strings); ``config.yaml``: the same, nested
   at the dots and typed;
 - ``registered.json``: where it was copied from (registered name, version, aliases, version

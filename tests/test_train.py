@@ -14,7 +14,9 @@ from pathlib import Path
 
 import mlflow
 import numpy as np
+import pyarrow.compute as pc
 import pyarrow.dataset as pads
+import pyarrow.parquet as pq
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -23,6 +25,7 @@ from mlflow import MlflowClient
 from omegaconf import OmegaConf
 from ray_fixtures import ray_session
 
+from capgen import shards
 from captrain.data import examples_sha256, load_motion, split, subset_mask, validation_mask
 from captrain.errors import CaptrainError, InvalidDatasetError
 from captrain.inference import CapturabilityModel
@@ -132,17 +135,43 @@ def test_examples_hash_is_the_identity_of_ids_features_and_labels() -> None:
         examples_sha256(np.array(["s", "s", "t"]), x, y, names)
 
 
+def _retime_shards(folder: Path, extra_ms: float) -> None:
+    """Rewrite every shard of ``folder`` with ``solve_ms + extra_ms`` (a regeneration on
+    another machine), keeping schema and metadata, and the manifest's hashes consistent."""
+    manifest = shards.read_manifest(folder)
+    for entry in manifest["shards"]:
+        path = folder / entry["file"]
+        table = pq.read_table(path)
+        index = table.schema.get_field_index("solve_ms")
+        retimed = pc.add(table.column("solve_ms"), extra_ms)
+        table = table.set_column(index, table.schema.field(index), retimed)
+        entry["sha256"] = shards.write_shard_atomic(table, path).sha256
+    shards.write_json_atomic(manifest, folder / shards.MANIFEST_NAME)
+
+
 def test_regenerated_test_set_keeps_its_examples_hash(tmp_path: Path) -> None:
-    """Same seed, other code version in the shard metadata (as a regeneration on another
-    machine writes other timings): other files, the same examples."""
+    """Same seed, other timings and another code version in the shard metadata (what a
+    regeneration on another machine writes): other files, the same examples."""
     write_synthetic_dataset(tmp_path / "a", samples=120, seed=5, shard_size=60)
     write_synthetic_dataset(tmp_path / "b", samples=120, seed=5, shard_size=60, code_version="x")
     write_synthetic_dataset(tmp_path / "c", samples=120, seed=6, shard_size=60)
-    a, b, c = (load_motion(tmp_path / k, "zero_step") for k in "abc")
-    assert a.content_sha256 != b.content_sha256
-    assert a.examples_sha256 == b.examples_sha256
+    write_synthetic_dataset(tmp_path / "d", samples=120, seed=5, shard_size=60)
+    _retime_shards(tmp_path / "d" / "zero_step", 7.5)
+    a, b, c, d = (load_motion(tmp_path / k, "zero_step") for k in "abcd")
+    assert not np.array_equal(
+        pads.dataset(tmp_path / "a" / "zero_step").to_table().column("solve_ms").to_numpy(),
+        pads.dataset(tmp_path / "d" / "zero_step").to_table().column("solve_ms").to_numpy(),
+    )
+    assert len({a.content_sha256, b.content_sha256, d.content_sha256}) == 3
+    assert a.examples_sha256 == b.examples_sha256 == d.examples_sha256
     assert a.examples_sha256 != c.examples_sha256
     assert a.examples_sha256 == examples_sha256(a.sample_ids, a.features, a.labels, a.feature_names)
+    # A subset is other examples: its hash is its own rows'.
+    half = a.subset(np.arange(len(a)) % 2 == 0)
+    assert half.examples_sha256 != a.examples_sha256
+    assert half.examples_sha256 == examples_sha256(
+        half.sample_ids, half.features, half.labels, half.feature_names
+    )
 
 
 def test_split_is_stable_disjoint_and_by_sample_id(datasets: tuple[Path, Path]) -> None:
@@ -315,6 +344,8 @@ def test_tracked_run_registers_champion_and_worse_model_does_not_take_it(
     tags = client.get_run(second.run_id).data.tags
     assert tags["promotion.promoted"] == "false"
     assert "below champion v1" in tags["promotion.reason"]
+    assert "on the same test set" in tags["promotion.reason"]  # compared by tags, no re-score
+    assert second.promotion is not None and second.promotion.champion_rescored_accuracy is None
     assert mlflow.active_run() is None
 
     # Below the floor: not promoted, and the reason says so.
@@ -367,8 +398,11 @@ def test_champion_that_cannot_be_scored_is_not_comparable(
     train_cli.run(_cfg(datasets, uri))
     client = MlflowClient(uri, uri)
     name = registered_name("zero_step")
-    (second,) = train_cli.run(_cfg(datasets, uri, accuracy_floor=0.0))
+    (second,) = train_cli.run(
+        _cfg(datasets, uri, max_epochs=1, learning_rate=1e-7, accuracy_floor=0.0)
+    )
     assert second.model.version == "2"
+    assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "1"
 
     def cannot(version: str) -> float:
         raise CaptrainError(f"v{version} has feature schema 0")
@@ -376,11 +410,34 @@ def test_champion_that_cannot_be_scored_is_not_comparable(
     decision = promote_if_better(client, name, "2", 1.0, "another-test-set", 0.5, cannot)
     assert not decision.promoted and "cannot be scored" in decision.reason
     assert "feature schema 0" in decision.reason and "not comparable" in decision.reason
+    assert decision.previous_version == "1" and decision.champion_rescored_accuracy is None
     without = promote_if_better(client, name, "2", 1.0, "another-test-set", 0.5)
     assert not without.promoted and "not comparable" in without.reason
-    assert str(client.get_model_version_by_alias(name, CHAMPION).version) == str(
-        decision.previous_version
+    assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "1"
+
+    # The scorer loads registry versions only (never the shipped folder), and turns any
+    # failure into a CaptrainError the rule can report.
+    test = load_motion(datasets[1], "zero_step")
+    score = train_cli.champion_scorer(name, test, 0.5)
+    assert score("1") == pytest.approx(
+        float(client.get_model_version(name, "1").tags["test_accuracy"])
     )
+    with pytest.raises(CaptrainError, match="not in the registry"):
+        score("99")
+
+    # A NaN accuracy never passes the floor; the champion itself is not promoted again.
+    nan = promote_if_better(client, name, "2", float("nan"), "x", 0.0)
+    assert not nan.promoted and "below the floor" in nan.reason
+    again = promote_if_better(client, name, "1", 1.0, "x", 0.5)
+    assert not again.promoted and "already champion" in again.reason
+
+    # A champion without a usable accuracy tag is scored again, even on the same test set.
+    same_set = client.get_model_version(name, "1").tags["test_set_sha256"]
+    client.delete_model_version_tag(name, "1", "test_accuracy")
+    rescored = promote_if_better(client, name, "2", 0.0, same_set, 0.0, lambda v: 0.25)
+    assert not rescored.promoted and rescored.champion_rescored_accuracy == 0.25
+    assert "no usable test_accuracy tag" in rescored.reason and "re-scored" in rescored.reason
+    assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "1"
 
 
 def test_invalid_dataset_stops_before_any_run(tmp_path: Path) -> None:

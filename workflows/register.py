@@ -13,7 +13,11 @@ params, metrics and dataset hashes and the model files as its ``model`` artifact
 version's source is in the artifact store, not a local path), the model is registered as
 ``capturability-<motion>`` with the version tags of training, and the champion rule
 (:func:`captrain.registry.promote_if_better`, floor ``accuracy_floor``) decides whether the
-``champion`` alias moves; the run is tagged with the decision and its reason.
+``champion`` alias moves; the run is tagged with the decision and its reason. There is no test
+data here to score a champion on, so a champion scored on another test set (or a folder whose
+``test_set_sha256`` is the older shard-file hash, like the ``models/zero_step`` shipped before
+``test_content_sha256`` existed) is "not comparable" and the alias stays; ``cap-train`` scores
+such a champion again on its own test set.
 
 The inverse, registry -> ``models/``, is ``cap-ship``.
 """

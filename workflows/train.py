@@ -38,7 +38,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from capgen.capture.problem import MOTIONS
 from captrain.data import LabelledData, load_motion, motion_dir_of
-from captrain.errors import ModelNotFoundError
+from captrain.errors import CaptrainError
 from captrain.inference import CapturabilityModel
 from captrain.metrics import classification_report
 from captrain.plots import save_figures
@@ -187,6 +187,8 @@ def _train_motion(
         data.motion,
         result.classifier.spec.feature_schema_version,
     )
+    if settings.train_fraction != 1.0:  # a learning-curve model says so in the registry too
+        tags["train_fraction"] = repr(settings.train_fraction)
     example = pd.DataFrame(test.features[:2], columns=list(test.feature_names))
     model = log_classifier(result.classifier, example, name, tags)
     promotion = None
@@ -215,18 +217,25 @@ def _train_motion(
 
 
 def champion_scorer(name: str, test: LabelledData, threshold: float) -> ChampionScorer:
-    """Scores a version of ``name`` on ``test`` (accuracy at ``threshold``), for a champion
-    that was scored on another test set: the champion rule then compares like with like.
-    Loading checks the version's feature schema against today's (a
-    :class:`~captrain.errors.FeatureSchemaError` makes the two not comparable)."""
+    """Scores a registry version of ``name`` on ``test`` (accuracy at this run's
+    ``threshold``), for a champion that was scored on another test set: the champion rule
+    then compares like with like. Loading checks the version's feature schema against
+    today's; whatever stops the version from being loaded or scored (a
+    :class:`~captrain.errors.FeatureSchemaError`, an old pickle that no longer unpickles, a
+    store that cannot be reached) becomes a :class:`~captrain.errors.CaptrainError`, so the
+    rule says "not comparable" instead of failing the run."""
 
     def score(version: str) -> float:
-        model = CapturabilityModel.load(
-            f"models:/{name}/{version}", tracking_uri=mlflow.get_tracking_uri()
-        )
-        if model.resolved.source != "registry":
-            raise ModelNotFoundError(f"models:/{name}/{version} is not in the registry")
-        probabilities = model.predict_proba(test.features)
+        uri = f"models:/{name}/{version}"
+        try:
+            model = CapturabilityModel.load(
+                uri, tracking_uri=mlflow.get_tracking_uri(), fallback=False
+            )
+            probabilities = model.predict_proba(test.features)
+        except CaptrainError:
+            raise
+        except Exception as error:  # an old model may fail in any way: not comparable
+            raise CaptrainError(f"{uri}: {type(error).__name__}: {error}") from error
         return classification_report(test.labels, probabilities, threshold).accuracy
 
     return score
