@@ -218,6 +218,12 @@ def test_train_fraction_trains_on_that_share(datasets: tuple[Path, Path], tmp_pa
     with pytest.raises(ValueError, match=r"train_fraction: 0\.0 is not in"):
         train_cli.run(_cfg(datasets, uri, train_fraction=0.0))
     assert not (tmp_path / "mlflow.db").exists()
+    # A registered learning-curve model says what share it saw.
+    (outcome,) = train_cli.run(_cfg(datasets, uri, train_fraction=0.5, max_epochs=2))
+    client = MlflowClient(uri, uri)
+    version = client.get_model_version(registered_name("zero_step"), str(outcome.model.version))
+    assert version.tags["train_fraction"] == "0.5"
+    assert client.get_run(outcome.run_id).data.metrics["rows_train"] == outcome.result.n_train
 
 
 def test_invalid_shard_is_refused_naming_the_file(tmp_path: Path) -> None:
