@@ -22,7 +22,8 @@ rule of :mod:`captrain.registry` compares models on it.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -95,7 +96,6 @@ def motion_dir_of(root: Path, motion: str) -> Path:
 
 def load_motion(root: Path, motion: str) -> LabelledData:
     """Validate and read one motion of the dataset at ``root`` (see the module doc)."""
-    names = feature_names(CaptureMotion(motion))
     folder = motion_dir_of(root, motion)
     problems = validate_dataset(folder)
     if problems:
@@ -104,7 +104,25 @@ def load_motion(root: Path, motion: str) -> LabelledData:
     version = manifest.get("feature_schema_version")
     if str(version) != str(FEATURE_SCHEMA_VERSION):
         raise FeatureSchemaError(f"{folder / MANIFEST_NAME}", FEATURE_SCHEMA_VERSION, version)
-    table = pads.dataset(str(folder), format="parquet").to_table(
+    shard_hashes = "\n".join(str(e["sha256"]) for e in manifest["shards"])
+    return replace(
+        read_shards([folder / str(e["file"]) for e in manifest["shards"]], motion),
+        manifest_sha256=file_sha256(folder / MANIFEST_NAME),
+        content_sha256=hashlib.sha256(shard_hashes.encode()).hexdigest(),
+    )
+
+
+def read_shards(paths: Sequence[Path], motion: str) -> LabelledData:
+    """The labelled rows of the shard files ``paths`` of ``motion``, sorted by
+    ``sample_id``, rows with ``captured`` null dropped and counted; the file hashes empty.
+
+    Nothing is validated here: :func:`load_motion` validates a dataset first and is what
+    training uses. This is for reading a generation that is still running (its finished
+    shards, which the atomic write protocol of :mod:`capgen.shards` renames into place only
+    once complete), e.g. ``benchmarks/learning_curve.py``.
+    """
+    names = feature_names(CaptureMotion(motion))
+    table = pads.dataset([str(p) for p in paths], format="parquet").to_table(
         columns=["sample_id", *names, "captured"]
     )
     table = table.sort_by("sample_id")
@@ -112,20 +130,17 @@ def load_motion(root: Path, motion: str) -> LabelledData:
     keep = np.array([c is not None for c in captured], dtype=bool)
     features = np.column_stack(
         [table.column(n).to_numpy().astype(np.float64) for n in names]
-    ).reshape(len(keep), len(names))
-    shard_hashes = "\n".join(str(e["sha256"]) for e in manifest["shards"])
+    ).reshape(len(keep), len(names))[keep]
     sample_ids = np.asarray(table.column("sample_id").to_pylist(), dtype=str)[keep]
     labels = np.asarray(captured[keep], dtype=bool)
     return LabelledData(
         motion=motion,
         feature_names=names,
         sample_ids=sample_ids,
-        features=features[keep],
+        features=features,
         labels=labels,
         dropped_null=int((~keep).sum()),
-        manifest_sha256=file_sha256(folder / MANIFEST_NAME),
-        content_sha256=hashlib.sha256(shard_hashes.encode()).hexdigest(),
-        examples_sha256=examples_sha256(sample_ids, features[keep], labels, names),
+        examples_sha256=examples_sha256(sample_ids, features, labels, names),
     )
 
 

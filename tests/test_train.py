@@ -9,6 +9,10 @@ temporary folder.
 
 from __future__ import annotations
 
+import json
+import shutil
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -26,7 +30,14 @@ from omegaconf import OmegaConf
 from ray_fixtures import ray_session
 
 from capgen import shards
-from captrain.data import examples_sha256, load_motion, split, subset_mask, validation_mask
+from captrain.data import (
+    examples_sha256,
+    load_motion,
+    read_shards,
+    split,
+    subset_mask,
+    validation_mask,
+)
 from captrain.errors import CaptrainError, InvalidDatasetError
 from captrain.inference import CapturabilityModel
 from captrain.metrics import (
@@ -224,6 +235,40 @@ def test_train_fraction_trains_on_that_share(datasets: tuple[Path, Path], tmp_pa
     version = client.get_model_version(registered_name("zero_step"), str(outcome.model.version))
     assert version.tags["train_fraction"] == "0.5"
     assert client.get_run(outcome.run_id).data.metrics["rows_train"] == outcome.result.n_train
+
+
+def test_read_shards_of_a_running_generation_and_its_learning_curve(
+    datasets: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A generation still running (manifest incomplete, one shard not yet written) is refused by
+    load_motion but its finished shards can be read, and benchmarks/learning_curve.py trains
+    nested shares of them against a complete test set."""
+    folder = tmp_path / "running" / "zero_step"
+    shutil.copytree(datasets[0] / "zero_step", folder)
+    (folder / "part-00003.parquet").unlink()
+    with pytest.raises(InvalidDatasetError):
+        load_motion(tmp_path / "running", "zero_step")
+    finished = sorted(folder.glob("part-*.parquet"))
+    data = read_shards(finished, "zero_step")
+    whole = load_motion(datasets[0], "zero_step")
+    assert len(data) + data.dropped_null == 450 and set(data.sample_ids) < set(whole.sample_ids)
+    assert data.manifest_sha256 == data.content_sha256 == ""
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "learning_curve.py"
+    argv = [sys.executable, str(script), "--motion", "zero_step", "--json"]
+    argv += ["--train", str(tmp_path / "running"), "--test", str(datasets[1])]
+    argv += ["--fractions", "0.5,1", "--learning-rate", "3e-3"]
+    out = subprocess.run(argv, check=True, capture_output=True, text=True, timeout=600)
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["shards"] == 3 and summary["rows"] == len(data)
+    half, full = summary["points"]
+    assert (half["fraction"], full["fraction"]) == (0.5, 1.0)
+    assert half["rows"] < full["rows"] == len(data) == full["n_train"] + full["n_val"]
+    test = load_motion(datasets[1], "zero_step")
+    assert sum(n for _, n in full["test_errors_by_reason"].values()) == len(test)
+    wrong = sum(e for e, _ in full["test_errors_by_reason"].values())
+    assert wrong == round((1 - full["accuracy"]) * len(test))
+    assert full["accuracy"] > 0.8  # the known linear rule is learnt
 
 
 def test_invalid_shard_is_refused_naming_the_file(tmp_path: Path) -> None:
