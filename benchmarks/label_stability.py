@@ -1,0 +1,128 @@
+"""How stable are the labels under a push that is almost the same? Relabel perturbed problems.
+
+Draws ``--n`` random samples of one motion folder of a generated data set, moves each
+problem's CoM by ``--com-mm`` millimetres in a random direction and scales each component of
+its linear momentum by ``1 + --momentum-rel * N(0, 1)``, labels the perturbed problem with
+this checkout's labeler (default ``CaptureSettings``) and counts the samples whose
+``captured`` flips. A classifier cannot be more accurate than the labels are stable: if a
+1 mm move flips 5 % of the labels, no 98 % classifier exists, whatever the data. A true
+boundary lies within 1 mm of only a small share of samples, so a flip rate far above that
+share points at labels decided by solver noise rather than by the physics. ``--com-mm 0
+--momentum-rel 0`` relabels the stored problems themselves (determinism check). With
+``--json`` the last line of stdout is::
+
+    {"data", "motion", "n", "seed", "com_mm", "momentum_rel", "flips", "flip_fraction",
+     "samples_by_reason": {reason: count}, "flips_by_transition": {"<stored> -> <new>": count},
+     "seconds"}
+
+Run as ``.venv/bin/python benchmarks/label_stability.py --data /work/data/capture-v6/test
+--motion one_step_foot --n 200 --json``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections import Counter  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pyarrow.compute as pc  # noqa: E402
+import pyarrow.dataset as pads  # noqa: E402
+
+from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
+from capgen.capture.problem import MOTIONS, CaptureProblem  # noqa: E402
+from capgen.robot import load_robot, load_robot_config  # noqa: E402
+from capgen.shards import MANIFEST_NAME, problems_from_table  # noqa: E402
+
+PROGRESS_EVERY = 25
+
+
+def perturbed(
+    problem: CaptureProblem, com_m: float, momentum_rel: float, rng: np.random.Generator
+) -> CaptureProblem:
+    """``problem`` with its CoM moved by ``com_m`` [m] in a uniformly random direction and each
+    linear momentum component [kg m/s] scaled by ``1 + momentum_rel * N(0, 1)``."""
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    com = np.asarray(problem.com_position, dtype=float) + com_m * direction
+    scale = 1.0 + momentum_rel * rng.normal(size=3)
+    momentum = np.asarray(problem.linear_momentum, dtype=float) * scale
+    return replace(
+        problem,
+        com_position=tuple(float(v) for v in com),
+        linear_momentum=tuple(float(v) for v in momentum),
+    )
+
+
+def stability(
+    data: Path, motion: str, n: int, seed: int, com_mm: float, momentum_rel: float, robot: str
+) -> dict[str, Any]:
+    """Relabel ``n`` perturbed samples of ``data/<motion>``; see the module docstring."""
+    folder = data / motion
+    if not (folder / MANIFEST_NAME).is_file():
+        raise SystemExit(f"--data: {folder} has no {MANIFEST_NAME}; give the dataset folder")
+    table = pads.dataset(folder, format="parquet").to_table()
+    table = table.filter(pc.is_valid(table.column("captured")))  # labelled samples only
+    table = table.take(pc.sort_indices(table, sort_keys=[("sample_id", "ascending")]))
+    if not 0 < n <= len(table):
+        raise SystemExit(f"--n: {n} is not in 1..{len(table)} (labelled samples in {folder})")
+    rng = np.random.default_rng(seed)
+    table = table.take(np.sort(rng.choice(len(table), n, replace=False)))
+    problems = problems_from_table(table)
+    stored = table.column("captured").to_pylist()
+    reasons = table.column("reason").to_pylist()
+    labeler = CaptureLabeler(load_robot(load_robot_config(robot)), CaptureSettings())
+    flips: Counter[str] = Counter()
+    start = time.perf_counter()
+    for i, (problem, captured, reason) in enumerate(zip(problems, stored, reasons, strict=True)):
+        result = labeler.label_safely(perturbed(problem, com_mm * 1e-3, momentum_rel, rng))
+        if result.captured != captured:
+            flips[f"{reason} -> {result.reason}"] += 1
+        if (i + 1) % PROGRESS_EVERY == 0:
+            print(f"{motion}: {i + 1}/{n}, {sum(flips.values())} flipped", file=sys.stderr)
+    total = sum(flips.values())
+    return {
+        "data": str(data),
+        "motion": motion,
+        "n": n,
+        "seed": seed,
+        "com_mm": com_mm,
+        "momentum_rel": momentum_rel,
+        "flips": total,
+        "flip_fraction": total / n,
+        "samples_by_reason": dict(Counter(reasons).most_common()),
+        "flips_by_transition": dict(flips.most_common()),
+        "seconds": time.perf_counter() - start,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the check; see the module docstring."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, required=True, help="dataset folder (DIR)")
+    parser.add_argument("--motion", required=True, choices=MOTIONS)
+    parser.add_argument("--n", type=int, default=200, help="samples to perturb and relabel")
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--com-mm", type=float, default=1.0, help="CoM move [mm]")
+    parser.add_argument("--momentum-rel", type=float, default=1e-3, help="relative, per axis")
+    parser.add_argument("--robot", default="talos")
+    parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
+    args = parser.parse_args(argv)
+    report = stability(
+        args.data, args.motion, args.n, args.seed, args.com_mm, args.momentum_rel, args.robot
+    )
+    print(json.dumps(report) if args.json else json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
