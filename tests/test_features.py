@@ -17,7 +17,7 @@ from capgen.features import (
     problem_features,
     rotations_from_rpy,
 )
-from capgen.geometry import pose_to_se3, rotation_from_rpy, se3_to_pose
+from capgen.geometry import rotation_from_rpy
 from capgen.robot import RobotModel
 from capgen.sampling import sample_problems
 
@@ -26,20 +26,7 @@ ONE_STEP = [m for m in CaptureMotion if m.is_one_step]
 
 def _moved(problem: CaptureProblem, world: pin.SE3) -> CaptureProblem:
     """The whole problem carried by a rigid motion ``world`` (placements, points, vectors)."""
-    R = world.rotation
-
-    def pose(p: tuple[float, ...] | None) -> tuple[float, ...] | None:
-        return None if p is None else tuple(se3_to_pose(world * pose_to_se3(p)))
-
-    return CaptureProblem(
-        motion=problem.motion,
-        stance_foot=problem.stance_foot,
-        stance_foot_pose=tuple(se3_to_pose(world * pose_to_se3(problem.stance_foot_pose))),
-        com_position=tuple(world.act(np.array(problem.com_position))),
-        linear_momentum=tuple(R @ np.array(problem.linear_momentum)),
-        angular_momentum=tuple(R @ np.array(problem.angular_momentum)),
-        capture_pose=pose(problem.capture_pose),
-    )
+    return problem.moved(world)
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +74,26 @@ def test_sole_normal_encodes_tilt() -> None:
     """A sole pitched by 20 deg (toes down) has its normal tilted toward +X of the heading."""
     X = features(["left"], [[0, 0, 0, 0.0, np.radians(20), 1.0]], [[0, 0, 0.8]], [[0, 0, 0]])
     np.testing.assert_allclose(X[0, :2], [np.sin(np.radians(20)), 0.0], atol=1e-12)
+
+
+def test_moved_problem_known_answers() -> None:
+    """A quarter turn about Z through the origin, then 1 m along X: points and vectors."""
+    problem = CaptureProblem(
+        CaptureMotion.ONE_STEP_FOOT,
+        "left",
+        (0.0, 0.1, 0.0, 0.0, 0.0, 0.0),
+        (0.05, 0.1, 0.85),
+        (20.0, 0.0, 0.0),
+        capture_pose=(0.4, -0.1, 0.0, 0.0, 0.0, 0.0),
+    )
+    world = pin.SE3(rotation_from_rpy(0.0, 0.0, np.pi / 2), np.array([1.0, 0.0, 0.0]))
+    moved = problem.moved(world)
+    assert moved.com_position == pytest.approx((0.9, 0.05, 0.85))
+    assert moved.linear_momentum == pytest.approx((0.0, 20.0, 0.0), abs=1e-12)
+    assert moved.stance_foot_pose == pytest.approx((0.9, 0.0, 0.0, 0.0, 0.0, np.pi / 2))
+    assert moved.capture_pose == pytest.approx((1.1, 0.4, 0.0, 0.0, 0.0, np.pi / 2))
+    assert problem.moved(pin.SE3.Identity()) == problem
+    assert moved.stance_foot == "left" and moved.motion == problem.motion
 
 
 @pytest.mark.parametrize("motion", list(CaptureMotion))

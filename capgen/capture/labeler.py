@@ -11,6 +11,7 @@ import numpy as np
 
 from capgen.capture.problem import CaptureMotion, CaptureProblem, capture_end_effector
 from capgen.errors import CapgenError, ProblemError
+from capgen.geometry import pose_to_se3, yaw_frame
 from capgen.kinodynamics.centroidal_state import CentroidalState
 from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
 from capgen.kinodynamics.optimizer import (
@@ -21,6 +22,24 @@ from capgen.kinodynamics.optimizer import (
     KinoDynamicSettings,
 )
 from capgen.robot.robot_model import RobotModel
+
+
+def canonical_problem(problem: CaptureProblem) -> CaptureProblem:
+    """The problem the labeler solves: left stance (mirrored if the right foot stands), carried
+    by the rigid motion that puts the standing sole's heading frame
+    (:func:`capgen.geometry.yaw_frame`: its origin, gravity-aligned, heading along its X axis)
+    on the world frame. The sole keeps its tilt, gravity its direction.
+
+    Why: some bounds of the optimiser are boxes in world axes (the ``|k|`` bound of each
+    component, the CoM trust region), and a box is not invariant under a turn about Z that is
+    not a quarter turn. Labelled in the world frame, 2 % of sampled problems (4 + 5 of 400
+    foot, 5 of 300 zero-step) changed label when the whole problem was turned about Z and
+    shifted, while the features, which live in this frame, stayed the same
+    (``benchmarks/label_stability.py --rigid``): noise no classifier can learn.
+    """
+    canonical = problem.canonical()
+    heading = yaw_frame(pose_to_se3(canonical.stance_foot_pose))
+    return canonical.moved(heading.inverse())
 
 
 @dataclass(frozen=True)
@@ -57,8 +76,9 @@ class CaptureResult:
         attempts: ``(touchdown_s, reason)`` of every attempt, in order.
         residuals: The numbers that decided the deciding attempt.
         timings: Seconds per stage of the deciding attempt.
-        motion_result: The deciding optimiser result (trajectories in the canonical,
-            left-stance frame) when trajectories were asked for.
+        motion_result: The deciding optimiser result (trajectories in the frame of
+            :func:`canonical_problem`: left stance, the standing sole's heading frame) when
+            trajectories were asked for.
     """
 
     captured: bool | None
@@ -134,7 +154,9 @@ class CaptureLabeler:
         """Label one problem; bad input gives ``captured=None`` and a reason naming the field.
 
         Right-stance problems are mirrored to left stance first (see
-        :meth:`CaptureProblem.canonical`).
+        :meth:`CaptureProblem.canonical`), and every problem is then carried into its
+        standing sole's heading frame (:func:`canonical_problem`): the label cannot depend
+        on where in the world, or facing which way, the robot stands, by construction.
         """
         t0 = time.perf_counter()
         try:
@@ -145,7 +167,7 @@ class CaptureLabeler:
             )
         except ProblemError as e:
             return CaptureResult(None, f"invalid:{e}", solve_ms=_ms(t0))
-        canonical = parsed.canonical()
+        canonical = canonical_problem(parsed)
         state = CentroidalState(
             np.array(canonical.com_position),
             np.array(canonical.linear_momentum),

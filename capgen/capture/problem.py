@@ -9,9 +9,10 @@ from enum import Enum
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from capgen.errors import ProblemError
-from capgen.geometry import mirror_axial, mirror_point, mirror_pose
+from capgen.geometry import mirror_axial, mirror_point, mirror_pose, pose_to_se3, se3_to_pose
 
 #: Largest distance of the CoM from the standing sole a problem may state [m].
 MAX_COM_DISTANCE = 3.0
@@ -192,6 +193,28 @@ class CaptureProblem:
             capture_pose=None
             if self.capture_pose is None
             else tuple(mirror_pose(self.capture_pose)),
+        )
+
+    def moved(self, world_from_world: pin.SE3) -> CaptureProblem:
+        """The whole problem carried by the rigid motion ``world_from_world`` (placements,
+        points and vectors alike). A move about the world Z axis leaves the features unchanged
+        (:mod:`capgen.features`), and so should it leave the physics; the labeler works in the
+        world frame, so ``benchmarks/label_stability.py --rigid`` measures whether it does."""
+        rotation = world_from_world.rotation
+
+        def moved_pose(pose: Sequence[float]) -> tuple[float, ...]:
+            return tuple(float(v) for v in se3_to_pose(world_from_world * pose_to_se3(pose)))
+
+        return CaptureProblem(
+            motion=self.motion,
+            stance_foot=self.stance_foot,
+            stance_foot_pose=moved_pose(self.stance_foot_pose),
+            com_position=tuple(
+                float(v) for v in world_from_world.act(np.asarray(self.com_position, dtype=float))
+            ),
+            linear_momentum=tuple(float(v) for v in rotation @ np.asarray(self.linear_momentum)),
+            angular_momentum=tuple(float(v) for v in rotation @ np.asarray(self.angular_momentum)),
+            capture_pose=None if self.capture_pose is None else moved_pose(self.capture_pose),
         )
 
     def canonical(self) -> CaptureProblem:

@@ -9,6 +9,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+import capgen.capture.labeler as labeler_module
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings, capture_schedule
 from capgen.capture.problem import CaptureProblem
 from capgen.kinodynamics import CentroidalSettings, CentroidalState, QPWorkspace, solve_centroidal
@@ -93,6 +94,42 @@ def test_mirrored_problem_gets_the_same_label(labeler: CaptureLabeler) -> None:
         problem = CaptureProblem.from_dict(raw)
         a, b = labeler.label(problem), labeler.label(problem.mirrored())
         assert (a.captured, a.reason, a.touchdown_s) == (b.captured, b.reason, b.touchdown_s)
+
+
+#: A sampled v6 test problem (``zero_step-1000-00000-0097``) whose world-frame label changed
+#: when the whole problem was turned by 2.555 rad about Z and shifted 2 cm: the |k| bound and
+#: the CoM trust region are boxes in the optimiser's axes (benchmarks/label_stability.py).
+TURNED_PROBLEM = {
+    "motion": "zero_step",
+    "stance_foot": "left",
+    "stance_foot_pose": [-0.0648291073, -1.7703540068, 0.0963004339, 0.0418138028,
+                         -0.2811134630, 1.5056735169],
+    "com_position": [-0.0809770539, -1.6654046570, 0.9232875569],
+    "linear_momentum": [15.2001178727, 3.4061589735, -2.2344962915],
+}  # fmt: skip
+TURN = pin.SE3(
+    pin.rpy.rpyToMatrix(0.0, 0.0, 2.554955682075896), np.array([-0.0004001881, 0.0211733124, 0.0])
+)
+
+
+def test_a_problem_turned_and_shifted_in_the_world_gets_the_same_label(
+    labeler: CaptureLabeler, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Gravity is the only direction the physics knows: carrying the whole problem by a
+    rigid motion about Z must not change its label (the features do not change)."""
+    problem = CaptureProblem.from_dict(TURNED_PROBLEM)
+    turned = problem.moved(TURN)
+    a, b = labeler.label(problem), labeler.label(turned)
+    assert (a.captured, a.reason, a.touchdown_s) == (b.captured, b.reason, b.touchdown_s)
+    assert a.reason == "dynamics_infeasible"
+    for quarter in range(1, 4):  # and any other heading, any place
+        moved = problem.moved(
+            pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 1.1 * quarter), np.array([2.0, -1.0, 0.3]))
+        )
+        assert labeler.label(moved).reason == a.reason
+    # Labelled in the world frame, as labeler v6 did, the two differ: the test can tell.
+    monkeypatch.setattr(labeler_module, "canonical_problem", lambda p: p.canonical())
+    assert labeler.label(problem).captured != labeler.label(turned).captured
 
 
 def test_step_in_the_push_direction_captures_and_against_it_does_not(
@@ -281,17 +318,20 @@ def test_the_pushed_velocity_is_given_and_the_motion_slows_it_within_the_limits(
 def test_a_torque_just_over_its_limit_is_iterated_on_not_rejected(
     labeler: CaptureLabeler,
 ) -> None:
-    """A zero-step sample of the test set (seed 1000) whose third iteration ends at 1.05x a
-    joint's torque limit: the torque rows are linearised about the previous motion, and two
-    more iterations bring it to 0.94x. Without ``torque_slack`` it was a ``torque_limit``.
-    (Without the knot QPs' torque rows: with them it captures either way.)"""
+    """A zero-step sample of the test set (seed 1000, ``zero_step-1000-00001-0183``) whose
+    strict label ends at 1.003x a joint's torque limit: the torque rows are linearised about
+    the previous motion, and one more iteration (4 in all) brings it to 0.99x. Without
+    ``torque_slack`` it is a ``torque_limit``. (Without the knot QPs' torque rows: with them
+    it captures either way.) Found again for labeler v7: the case of v6 (1.05x -> 0.94x)
+    captures under both settings once labelled in the sole's heading frame."""
     problem = {
         "motion": "zero_step",
         "stance_foot": "left",
-        "stance_foot_pose": [0.7, -0.3886, -0.0671, 0.2572, 0.1202, -0.9309],
-        "com_position": [0.6693, -0.502, 0.7704],
-        "linear_momentum": [0.796, 5.488, -0.012],
-    }
+        "stance_foot_pose": [0.8640773227922192, -0.03130015522845975, 0.08860882073718945,
+                             -0.03407655886896328, -0.38780123987254267, 1.20339892662488],
+        "com_position": [0.7669231701697752, -0.09636046140491736, 0.8017320348279212],
+        "linear_momentum": [-1.8291361311501801, 6.8959297015001395, -2.166753775945305],
+    }  # fmt: skip
     no_rows = dataclasses.replace(KinematicsSettings(), torque_rows=False)
     slack = KinoDynamicSettings(kinematics=no_rows)
     strict_torque = dataclasses.replace(slack, torque_slack=1.0)
