@@ -198,8 +198,10 @@ class CaptureProblem:
     def moved(self, world_from_world: pin.SE3) -> CaptureProblem:
         """The whole problem carried by the rigid motion ``world_from_world`` (placements,
         points and vectors alike). A move about the world Z axis leaves the features unchanged
-        (:mod:`capgen.features`), and so should it leave the physics; the labeler works in the
-        world frame, so ``benchmarks/label_stability.py --rigid`` measures whether it does."""
+        (:mod:`capgen.features`), and so it must leave the label: the labeler solves every
+        problem moved into its sole's heading frame
+        (:func:`capgen.capture.labeler.canonical_problem`), and
+        ``benchmarks/label_stability.py --rigid`` checks that labels do not move."""
         rotation = world_from_world.rotation
 
         def moved_pose(pose: Sequence[float]) -> tuple[float, ...]:
