@@ -62,8 +62,10 @@ class RobotLimits:
     """Limits that the kino-dynamic optimiser enforces for this robot.
 
     Attributes:
-        angular_momentum_max: Bound on each world component of the centroidal angular momentum
-            that the whole body can produce [kg m^2/s].
+        angular_momentum_max: Bound on each component of the centroidal angular momentum that
+            the whole body can produce, in the standing sole's gravity-aligned heading frame
+            (the frame the labeler solves in since v7; sagittal x, lateral y, vertical z)
+            [kg m^2/s].
         com_lower_in_foot: Lower corner of the box that holds the CoM relative to a standing
             sole, in the sole's gravity-aligned heading frame [m].
         com_upper_in_foot: Upper corner of that box [m].

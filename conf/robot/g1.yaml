@@ -50,7 +50,7 @@ end_effectors:
     half_length: 0.025
     half_width: 0.025
 limits:
-  angular_momentum_max: [1.5, 1.5, 1.0]   # [kg m^2/s]
+  angular_momentum_max: [1.5, 1.5, 1.0]   # [kg m^2/s] per axis of the standing sole's heading frame
   com_lower_in_foot: [-0.20, -0.20, 0.40]
   com_upper_in_foot: [0.20, 0.20, 0.70]
   position_margin: 0.0

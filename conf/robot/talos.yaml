@@ -32,7 +32,7 @@ end_effectors:
     half_length: 0.04
     half_width: 0.03
 limits:
-  angular_momentum_max: [5.0, 5.0, 3.0]   # [kg m^2/s] per world axis
+  angular_momentum_max: [5.0, 5.0, 3.0]   # [kg m^2/s] per axis of the standing sole's heading frame
   com_lower_in_foot: [-0.30, -0.30, 0.70] # [m] CoM box in a standing sole's heading frame
   com_upper_in_foot: [0.30, 0.30, 0.90]  # the knee stays bent below 0.90 m
   position_margin: 0.0                    # [rad] kept inside URDF joint limits
