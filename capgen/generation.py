@@ -8,7 +8,8 @@ writes the same shard again. The driver :func:`generate` plans the shards, keeps
 final file already validates (a rerun after a killed driver finishes only the missing ones),
 removes stale temporary files, bounds the tasks in flight with ``ray.wait``, shows one
 progress bar and writes each motion's ``_manifest.json`` (atomically; ``complete: false``
-while shards are missing).
+while shards are missing) at the start, every few seconds while shards finish, and at the end
+or when the run fails, so that a running or killed generation shows what it has done.
 
 Determinism: the samples and labels of a shard depend only on the config (hashed by
 :func:`config_hash`) and the shard index, never on which worker ran it or in what order;
@@ -489,6 +490,7 @@ def generate(
     max_in_flight: int | None = None,
     progress: bool = True,
     manifest_extra: Mapping[str, Any] | None = None,
+    manifest_every_s: float = 10.0,
 ) -> GenerationSummary:
     """Generate (or finish) the datasets ``out_dir/<motion>/`` of ``settings`` on Ray.
 
@@ -503,6 +505,9 @@ def generate(
         max_in_flight: Tasks submitted at once; default twice the cluster's CPUs.
         progress: Show a progress bar (samples, rate, ETA) on stderr.
         manifest_extra: JSON-ready entries added to every manifest (e.g. the CLI config).
+        manifest_every_s: While shards finish, a motion's manifest is rewritten at most this
+            often (the first finished shard always writes it), so that a running or killed
+            generation's manifest lists what is done; 0 rewrites it after every shard.
 
     Raises:
         GenerationError: ``out_dir/<motion>`` holds a dataset of another config.
@@ -519,7 +524,21 @@ def generate(
     out = Path(out_dir)
     extra = dict(manifest_extra or {})
     plans = [_prepare(s, out, sampler, featuriser, code, extra) for s in settings]
-    computed = _run(plans, sampler, featuriser, max_in_flight, progress)
+
+    def write_manifest(plan: _MotionPlan) -> None:
+        shards.write_json_atomic(
+            _manifest(plan, code, extra, complete=True), plan.motion_dir / shards.MANIFEST_NAME
+        )
+
+    try:
+        computed = _run(
+            plans, sampler, featuriser, max_in_flight, progress, write_manifest, manifest_every_s
+        )
+    except BaseException:
+        # an interrupted or failed run leaves manifests that list every shard it finished
+        for plan in plans:
+            write_manifest(plan)
+        raise
     summaries = tuple(_finish(plan, code, extra) for plan in plans)
     return GenerationSummary(summaries, code, time.perf_counter() - t0, computed)
 
@@ -581,8 +600,14 @@ def _run(
     featuriser: Featuriser,
     max_in_flight: int | None,
     progress: bool,
+    write_manifest: Callable[[_MotionPlan], None],
+    manifest_every_s: float,
 ) -> int:
-    """Submit the missing shards, at most ``max_in_flight`` at once; returns samples computed."""
+    """Submit the missing shards, at most ``max_in_flight`` at once; returns samples computed.
+
+    A motion's manifest is rewritten with ``write_manifest`` when one of its shards finishes
+    and its last rewrite is at least ``manifest_every_s`` old.
+    """
     todo = deque(
         (plan, spec) for plan in plans for spec in plan.specs if spec.index not in plan.records
     )
@@ -592,6 +617,7 @@ def _run(
     settings_refs = {id(p): ray.put(p.settings) for p in plans}
     in_flight: dict[ray.ObjectRef, tuple[_MotionPlan, ShardSpec]] = {}
     computed = 0
+    written_at: dict[int, float] = {}
     bar = tqdm(
         total=total,
         initial=done_rows,
@@ -617,6 +643,10 @@ def _run(
                 computed += record.rows
                 bar.update(record.rows)
                 bar.set_postfix_str(_postfix(plans), refresh=False)
+                now = time.monotonic()
+                if now - written_at.get(id(plan), -np.inf) >= manifest_every_s:
+                    write_manifest(plan)
+                    written_at[id(plan)] = now
     finally:
         bar.close()
         for ref in in_flight:

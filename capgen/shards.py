@@ -355,7 +355,16 @@ def validate_motion_dir(motion_dir: Path) -> list[Problem]:
         return [Problem(motion_dir / MANIFEST_NAME, str(e))]
     problems: list[Problem] = []
     if not manifest.get("complete", False):
-        problems.append(Problem(motion_dir / MANIFEST_NAME, "incomplete: generation not finished"))
+        totals = manifest.get("totals", {})
+        problems.append(
+            Problem(
+                motion_dir / MANIFEST_NAME,
+                f"incomplete: generation not finished ({totals.get('shards_done', '?')} of "
+                f"{len(manifest['shards'])} shards, {totals.get('rows', '?')} of "
+                f"{manifest.get('samples', '?')} samples done); rerun the same cap-generate "
+                "command to finish it",
+            )
+        )
     listed = {entry["file"] for entry in manifest["shards"]}
     for path in sorted(motion_dir.glob("part-*.parquet")):
         if path.name not in listed:

@@ -225,6 +225,11 @@ print(json.dumps({"computed": list(summary.motions[0].computed)}))
 """
 
 
+def _done_in_manifest(out: Path) -> set[str]:
+    """The shard files that the zero-step manifest lists as finished."""
+    return {e["file"] for e in read_manifest(out / "zero_step")["shards"] if e["sha256"]}
+
+
 @pytest.mark.slow
 def test_a_killed_driver_is_resumed_with_only_the_missing_shards(
     ray_session: str, tmp_path: Path
@@ -239,16 +244,21 @@ def test_a_killed_driver_is_resumed_with_only_the_missing_shards(
         stderr=subprocess.PIPE,
     )
     deadline = time.monotonic() + 60
-    while not list((out / "zero_step").glob("part-*.parquet")):
+    # the running driver's manifest lists its first finished shard (not only at the end)
+    while not (out / "zero_step" / MANIFEST_NAME).is_file() or not _done_in_manifest(out):
         assert driver.poll() is None, driver.communicate()
-        assert time.monotonic() < deadline, "no shard after 60 s"
+        assert time.monotonic() < deadline, "no finished shard in the manifest after 60 s"
         time.sleep(0.05)
     driver.send_signal(signal.SIGKILL)
     driver.wait()
     time.sleep(2.0)  # Ray kills the dead driver's running tasks
     kept = {p.name: p.stat().st_mtime_ns for p in (out / "zero_step").glob("part-*.parquet")}
     assert 1 <= len(kept) < 6
-    assert not read_manifest(out / "zero_step")["complete"]
+    manifest = read_manifest(out / "zero_step")
+    assert not manifest["complete"]
+    assert 1 <= len(_done_in_manifest(out)) == manifest["totals"]["shards_done"]
+    assert _done_in_manifest(out) <= set(kept)
+    assert "incomplete: generation not finished (" in str(validate_dataset(out))
     stale = out / "zero_step" / ".tmp-part-00005-0123.parquet"
     stale.write_bytes(b"half a shard")
 

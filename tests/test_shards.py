@@ -202,7 +202,12 @@ def test_missing_or_unfinished_manifest_is_named(copy: Path, tmp_path: Path) -> 
     manifest = json.loads((motion / MANIFEST_NAME).read_text())
     manifest["complete"] = False
     (motion / MANIFEST_NAME).write_text(json.dumps(manifest))
-    assert _reasons(copy) == {MANIFEST_NAME: "incomplete: generation not finished"}
+    shards_total = len(manifest["shards"])
+    assert _reasons(copy) == {
+        MANIFEST_NAME: f"incomplete: generation not finished ({shards_total} of {shards_total} "
+        f"shards, {SAMPLES} of {SAMPLES} samples done); rerun the same cap-generate command "
+        "to finish it"
+    }
     (motion / MANIFEST_NAME).write_text("{not json")
     assert "not valid JSON" in _reasons(motion)[MANIFEST_NAME]
     empty = tmp_path / "empty"
