@@ -120,6 +120,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--test", type=Path, required=True, help="complete test data root")
     parser.add_argument("--fractions", default="0.25,0.5,1", help="comma-separated, in (0, 1]")
     parser.add_argument("--learning-rate", type=float, default=None, help="default: conf's")
+    parser.add_argument(
+        "--no-touchdown-targets",
+        action="store_true",
+        help="train on the capture label alone (default: conf's touchdown_targets)",
+    )
+    parser.add_argument("--seed", type=int, default=None, help="default: conf's")
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = parser.parse_args(argv)
     try:
@@ -129,6 +135,10 @@ def main(argv: list[str] | None = None) -> None:
     defaults = TrainConfig(data="", test_data="")
     if args.learning_rate is not None:
         defaults = replace(defaults, learning_rate=args.learning_rate)
+    if args.no_touchdown_targets:
+        defaults = replace(defaults, touchdown_targets=False)
+    if args.seed is not None:
+        defaults = replace(defaults, seed=args.seed)
     settings = settings_of(defaults)  # the cap-train defaults, one place
     torch.set_num_threads(defaults.num_threads)
 

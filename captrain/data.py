@@ -52,6 +52,8 @@ class LabelledData:
             of the data files, whatever the manifest's other entries.
         examples_sha256: :func:`examples_sha256` of the rows kept: the identity of what a
             test metric is computed on.
+        touchdown_s: ``(n,)`` touch-down time of a one-step capture [s], NaN where not
+            captured or for zero-step (``None``: not read); not part of the examples hash.
     """
 
     motion: str
@@ -63,6 +65,7 @@ class LabelledData:
     manifest_sha256: str = ""
     content_sha256: str = ""
     examples_sha256: str = ""
+    touchdown_s: npt.NDArray[np.float64] | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -81,6 +84,7 @@ class LabelledData:
             self.manifest_sha256,
             self.content_sha256,
             examples_sha256(ids, x, y, self.feature_names),
+            None if self.touchdown_s is None else self.touchdown_s[mask],
         )
 
 
@@ -123,7 +127,7 @@ def read_shards(paths: Sequence[Path], motion: str) -> LabelledData:
     """
     names = feature_names(CaptureMotion(motion))
     table = pads.dataset([str(p) for p in paths], format="parquet").to_table(
-        columns=["sample_id", *names, "captured"]
+        columns=["sample_id", *names, "captured", "touchdown_s"]
     )
     table = table.sort_by("sample_id")
     captured = table.column("captured").to_numpy(zero_copy_only=False)
@@ -133,6 +137,7 @@ def read_shards(paths: Sequence[Path], motion: str) -> LabelledData:
     ).reshape(len(keep), len(names))[keep]
     sample_ids = np.asarray(table.column("sample_id").to_pylist(), dtype=str)[keep]
     labels = np.asarray(captured[keep], dtype=bool)
+    touchdown = table.column("touchdown_s").to_numpy(zero_copy_only=False).astype(np.float64)
     return LabelledData(
         motion=motion,
         feature_names=names,
@@ -141,6 +146,7 @@ def read_shards(paths: Sequence[Path], motion: str) -> LabelledData:
         labels=labels,
         dropped_null=int((~keep).sum()),
         examples_sha256=examples_sha256(sample_ids, features, labels, names),
+        touchdown_s=touchdown[keep],
     )
 
 

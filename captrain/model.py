@@ -1,10 +1,14 @@
 """The capturability classifier: normalised inputs, K fully connected networks, a temperature.
 
 Each member is the paper's fully connected network (ReLU hidden layers, dropout between
-them, one logit out). The classifier holds the input normalisation ``z = (x - mean) / std``
-(fitted on the training split) and the temperature ``T`` as buffers, so they are saved and
-loaded with the weights. Its probability is ``sigmoid(logit(p_bar) / T)`` where ``p_bar`` is
-the members' mean probability (for one member, its logit is used directly).
+them, one capture logit out). A one-step classifier may have auxiliary outputs beside it
+(``ClassifierSpec.touchdown_targets_s``): one logit per earlier touch-down time ``t`` of the
+labeler, of "captured with a touch-down at or before ``t``", trained with the capture logit
+and never used at inference (:mod:`captrain.train`). The classifier holds the input
+normalisation ``z = (x - mean) / std`` (fitted on the training split) and the temperature
+``T`` as buffers, so they are saved and loaded with the weights. Its probability is
+``sigmoid(logit(p_bar) / T)`` where ``p_bar`` is the members' mean probability (for one
+member, its logit is used directly).
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ class ClassifierSpec:
         hidden: Units of each hidden layer.
         dropout: Dropout probability between layers.
         ensemble: Number of member networks K.
+        touchdown_targets_s: Touch-down times [s] of the auxiliary outputs (empty: none);
+            output 0 is always the capture logit.
     """
 
     motion: str
@@ -43,6 +49,12 @@ class ClassifierSpec:
     hidden: tuple[int, ...] = (256, 256, 256)
     dropout: float = 0.1
     ensemble: int = 1
+    touchdown_targets_s: tuple[float, ...] = ()
+
+    @property
+    def outputs(self) -> int:
+        """Logits a member puts out: the capture logit and the auxiliary ones."""
+        return 1 + len(self.touchdown_targets_s)
 
     def __post_init__(self) -> None:
         if self.ensemble < 1:
@@ -51,16 +63,21 @@ class ClassifierSpec:
             raise ValueError(f"hidden must be positive layer sizes, got {self.hidden}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        times = self.touchdown_targets_s
+        if any(t <= 0.0 for t in times) or list(times) != sorted(set(times)):
+            raise ValueError(
+                f"touchdown_targets_s must be increasing positive times [s], got {times}"
+            )
 
 
-def mlp(inputs: int, hidden: Sequence[int], dropout: float) -> nn.Sequential:
-    """``Linear -> ReLU -> Dropout`` per hidden layer, then ``Linear`` to one logit."""
+def mlp(inputs: int, hidden: Sequence[int], dropout: float, outputs: int = 1) -> nn.Sequential:
+    """``Linear -> ReLU -> Dropout`` per hidden layer, then ``Linear`` to ``outputs`` logits."""
     layers: list[nn.Module] = []
     width = inputs
     for units in hidden:
         layers += [nn.Linear(width, units), nn.ReLU(), nn.Dropout(dropout)]
         width = units
-    layers.append(nn.Linear(width, 1))
+    layers.append(nn.Linear(width, outputs))
     return nn.Sequential(*layers)
 
 
@@ -76,7 +93,7 @@ class CapturabilityClassifier(nn.Module):
         self.spec = spec
         d = len(spec.feature_names)
         self.members = nn.ModuleList(
-            mlp(d, spec.hidden, spec.dropout) for _ in range(spec.ensemble)
+            mlp(d, spec.hidden, spec.dropout, spec.outputs) for _ in range(spec.ensemble)
         )
         self.register_buffer("mean", torch.zeros(d, dtype=torch.float64))
         self.register_buffer("std", torch.ones(d, dtype=torch.float64))
@@ -94,9 +111,9 @@ class CapturabilityClassifier(nn.Module):
         return ((x.double() - self.mean) / self.std).float()
 
     def member_logits(self, x: torch.Tensor) -> torch.Tensor:
-        """``(K, n)`` uncalibrated logits of the members."""
+        """``(K, n)`` uncalibrated capture logits of the members (output 0)."""
         z = self.normalise(x)
-        return torch.stack([m(z).squeeze(-1) for m in self.members])
+        return torch.stack([m(z)[:, 0] for m in self.members])
 
     def uncalibrated_logits(self, x: torch.Tensor) -> torch.Tensor:
         """``(n,)`` logit of the members' mean probability."""
@@ -140,6 +157,8 @@ def load_spec(folder: Path) -> ClassifierSpec:
     raw = json.loads((Path(folder) / SPEC_FILE).read_text())
     raw["feature_names"] = tuple(raw["feature_names"])
     raw["hidden"] = tuple(raw["hidden"])
+    # absent from folders saved before the auxiliary outputs existed: none
+    raw["touchdown_targets_s"] = tuple(float(t) for t in raw.get("touchdown_targets_s", ()))
     return ClassifierSpec(**raw)
 
 

@@ -62,6 +62,14 @@ def _problems(motion: str, n: int, rng: np.random.Generator) -> list[CaptureProb
     return out
 
 
+def _touchdowns(motion: str, margin: npt.NDArray[np.float64]) -> list[float | None]:
+    """Touch-down time of a synthetic one-step capture: the earliest of the labeler's
+    0.2 / 0.4 / 0.6 s for a clear capture (margin > 1), the latest near the boundary."""
+    if not CaptureMotion(motion).is_one_step:
+        return [None] * len(margin)
+    return [0.2 if m > 1.0 else 0.4 if m > 0.5 else 0.6 for m in margin.tolist()]
+
+
 def write_synthetic_dataset(
     root: Path,
     motion: str = "zero_step",
@@ -101,11 +109,14 @@ def write_synthetic_dataset(
         features = problem_features(problems)
         labels = rule.labels(features)
         null = rng.uniform(size=rows) < null_fraction
+        touchdowns = _touchdowns(motion, features @ np.asarray(rule.weights) + rule.bias)
         results = [
             CaptureResult(None, "error:Synthetic")
             if z
-            else CaptureResult(bool(y), "captured" if y else "synthetic_rule")
-            for y, z in zip(labels, null, strict=True)
+            else CaptureResult(
+                bool(y), "captured" if y else "synthetic_rule", touchdown_s=t if y else None
+            )
+            for y, z, t in zip(labels, null, touchdowns, strict=True)
         ]
         ids = shards.sample_ids(motion, seed, index, rows)
         table = shards.build_shard_table(

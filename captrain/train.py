@@ -1,5 +1,13 @@
 """Training: hash split, K members with early stopping, temperature scaling, test metrics.
 
+Beyond the paper, a one-step classifier learns auxiliary targets that the labeler already
+produced (``touchdown_targets``): it tries the touch-downs 0.2, 0.4 and 0.6 s in turn, so for
+every sample "captured with a touch-down at or before 0.2 s" and "... 0.4 s" are known, nested
+inside "captured". Each is one more output of the network, trained with the capture logit
+(equal weights); early stopping, calibration and every metric use the capture logit only.
+On 18k one-step-foot samples this lowered the validation cross-entropy in each of 4 seeds
+(0.192 -> 0.179 mean) and raised test accuracy by 0.1-1.3 points (docs/results.md).
+
 :func:`train` is pure (no MLflow): it takes the labelled data, returns a :class:`TrainResult`
 and reports each epoch through an optional callback. Every member is trained under its own
 seed inside :func:`torch.random.fork_rng`, so the global torch RNG is left as it was and a
@@ -17,6 +25,8 @@ import torch
 from scipy.optimize import minimize_scalar
 from torch import nn
 
+from capgen.capture.labeler import CaptureSettings
+from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION
 from captrain.data import LabelledData, split, subset_mask
 from captrain.errors import CaptrainError
@@ -42,6 +52,8 @@ class TrainSettings:
         calibrate: Fit the temperature on the validation split.
         threshold: Probability at or above which a problem is predicted captured.
         seed: Root seed; member k uses ``seed + k``.
+        touchdown_targets: For a one-step motion, also learn "captured with a touch-down at
+            or before t" for the labeler's earlier touch-down times (see the module doc).
     """
 
     hidden: tuple[int, ...] = (256, 256, 256)
@@ -56,6 +68,7 @@ class TrainSettings:
     calibrate: bool = True
     threshold: float = 0.5
     seed: int = 0
+    touchdown_targets: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 < self.train_fraction <= 1.0:
@@ -132,6 +145,7 @@ def train(
         tuple(settings.hidden),
         settings.dropout,
         settings.ensemble,
+        touchdown_targets_of(data, settings.touchdown_targets),
     )
     with torch.random.fork_rng(devices=[]):  # construction draws initial weights
         torch.manual_seed(settings.seed)
@@ -159,6 +173,46 @@ def train(
     )
 
 
+def touchdown_targets_of(data: LabelledData, enabled: bool) -> tuple[float, ...]:
+    """Touch-down times [s] of the auxiliary outputs: the labeler's touch-down times but the
+    last (whose target is "captured" itself) for a one-step motion when ``enabled``, else
+    none.
+
+    Raises:
+        CaptrainError: a captured row has no ``touchdown_s``, or one the labeler does not try.
+    """
+    if not enabled or not CaptureMotion(data.motion).is_one_step:
+        return ()
+    times = CaptureSettings().touchdown_times
+    fix = "set touchdown_targets=false to train on the capture label alone"
+    if data.touchdown_s is None:
+        raise CaptrainError(f"touchdown_targets: the {data.motion} data has no touchdown_s; {fix}")
+    captured = data.touchdown_s[data.labels]
+    missing = int(np.isnan(captured).sum())
+    if missing:
+        raise CaptrainError(
+            f"touchdown_targets: {missing} captured {data.motion} rows have no touchdown_s; {fix}"
+        )
+    known = np.isclose(captured[:, None], np.asarray(times)[None, :], atol=1e-9).any(axis=1)
+    if not known.all():
+        raise CaptrainError(
+            f"touchdown_targets: touchdown_s {sorted(set(captured[~known].tolist()))[:5]} are "
+            f"not the labeler's touch-down times {times}; {fix}"
+        )
+    return tuple(float(t) for t in times[:-1])
+
+
+def training_targets(data: LabelledData, touchdowns_s: tuple[float, ...]) -> torch.Tensor:
+    """``(n, 1 + len(touchdowns_s))`` float targets: captured, then for each ``t`` captured
+    with a touch-down at or before ``t``."""
+    columns = [data.labels]
+    if touchdowns_s:
+        assert data.touchdown_s is not None  # checked by touchdown_targets_of
+        touchdown = np.nan_to_num(data.touchdown_s, nan=np.inf)
+        columns += [data.labels & (touchdown <= t + 1e-9) for t in touchdowns_s]
+    return torch.as_tensor(np.column_stack(columns), dtype=torch.float32)
+
+
 def _tensors(data: LabelledData) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.as_tensor(data.features), torch.as_tensor(data.labels, dtype=torch.float32)
 
@@ -174,8 +228,9 @@ def _fit_member(
 ) -> int:
     """Train member ``k`` with early stopping; keeps its best weights; returns that epoch."""
     member = classifier.members[k]
-    x_train, y_train = _tensors(train_split)
-    z_train = classifier.normalise(x_train)
+    touchdowns = classifier.spec.touchdown_targets_s
+    z_train = classifier.normalise(_tensors(train_split)[0])
+    y_train = training_targets(train_split, touchdowns)
     z_val = classifier.normalise(_tensors(val_split)[0])
     y_val = _tensors(val_split)[1]
     with torch.random.fork_rng(devices=[]):
@@ -209,25 +264,28 @@ def _epoch(
     settings: TrainSettings,
     generator: torch.Generator,
 ) -> tuple[float, float]:
-    """One pass over shuffled mini-batches; returns (mean loss, accuracy) seen in training."""
+    """One pass over shuffled mini-batches of ``(n, outputs)`` targets ``y``, minimising
+    the mean cross-entropy of the outputs; returns the capture output's (mean loss, accuracy)
+    seen in training."""
     member.train()
     loss_fn = nn.BCEWithLogitsLoss(reduction="sum")
     total_loss, correct = 0.0, 0
     for batch in torch.randperm(len(y), generator=generator).split(settings.batch_size):
-        logits = member(z[batch]).squeeze(-1)
-        loss = loss_fn(logits, y[batch])
+        logits = member(z[batch])
+        loss = loss_fn(logits, y[batch]) / y.shape[1]
         optimiser.zero_grad()
         (loss / len(batch)).backward()
         optimiser.step()
-        total_loss += float(loss.detach())
-        correct += int(((logits >= 0) == (y[batch] > 0.5)).sum())
+        capture = logits[:, 0].detach()
+        total_loss += float(loss_fn(capture, y[batch, 0]))
+        correct += int(((capture >= 0) == (y[batch, 0] > 0.5)).sum())
     return total_loss / len(y), correct / len(y)
 
 
 @torch.no_grad()
 def _evaluate(member: nn.Module, z: torch.Tensor, y: torch.Tensor) -> tuple[float, float]:
     member.eval()
-    logits = member(z).squeeze(-1)
+    logits = member(z)[:, 0]
     loss = nn.functional.binary_cross_entropy_with_logits(logits, y)
     return float(loss), float(((logits >= 0) == (y > 0.5)).float().mean())
 

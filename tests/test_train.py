@@ -47,9 +47,10 @@ from captrain.metrics import (
     roc_auc,
     wilson_interval,
 )
+from captrain.model import load_classifier, save_classifier
 from captrain.registry import CHAMPION, promote_if_better, registered_name
 from captrain.synthetic import write_synthetic_dataset
-from captrain.train import TrainSettings, train
+from captrain.train import TrainSettings, touchdown_targets_of, train, training_targets
 from workflows import train as train_cli
 from workflows.config import CONF_DIR, MlflowConfig, TrainConfig
 
@@ -306,6 +307,56 @@ def test_seeded_training_repeats_and_ensemble_averages(datasets: tuple[Path, Pat
     with torch.no_grad():
         members = torch.sigmoid(a.classifier.member_logits(x)).mean(dim=0).double().numpy()
     assert np.allclose(a.classifier.predict_proba(test.features[:5]), members, atol=1e-6)
+
+
+def test_touchdown_targets_are_nested_in_the_capture_label(tmp_path: Path) -> None:
+    write_synthetic_dataset(tmp_path, "one_step_foot", samples=300, seed=3, shard_size=100)
+    data = load_motion(tmp_path, "one_step_foot")
+    assert data.touchdown_s is not None
+    assert np.all(np.isnan(data.touchdown_s[~data.labels]))
+    assert touchdown_targets_of(data, True) == (0.2, 0.4)
+    assert touchdown_targets_of(data, False) == ()
+    y = training_targets(data, (0.2, 0.4)).numpy().astype(bool)
+    assert np.array_equal(y[:, 0], data.labels)
+    assert np.array_equal(y[:, 1], data.touchdown_s == 0.2)  # NaN == 0.2 is False
+    assert np.array_equal(y[:, 2], data.labels & (data.touchdown_s <= 0.4))
+    assert np.all(y[:, 1] <= y[:, 2]) and np.all(y[:, 2] <= y[:, 0])  # nested
+    assert 0 < y[:, 1].sum() < y[:, 2].sum() < y[:, 0].sum()  # every target has both classes
+    zero = load_motion(write_synthetic_dataset(tmp_path / "z", samples=50).parent, "zero_step")
+    assert touchdown_targets_of(zero, True) == ()  # no touch-down in a zero-step capture
+    broken = replace(data, touchdown_s=np.where(data.labels, np.nan, data.touchdown_s))
+    with pytest.raises(CaptrainError, match="captured one_step_foot rows have no touchdown_s"):
+        touchdown_targets_of(broken, True)
+    odd = replace(data, touchdown_s=np.where(data.labels, 0.3, np.nan))
+    with pytest.raises(CaptrainError, match=r"\[0.3\] are not the labeler's touch-down times"):
+        touchdown_targets_of(odd, True)
+
+
+def _outputs(classifier: torch.nn.Module) -> int:
+    """Logits the last layer of the first member puts out."""
+    linear = [m for m in classifier.modules() if isinstance(m, torch.nn.Linear)]
+    return linear[-1].out_features
+
+
+def test_a_one_step_classifier_with_touchdown_outputs_predicts_capture_only(
+    tmp_path: Path,
+) -> None:
+    for name, seed, n in (("train", 1, 600), ("test", 2, 300)):
+        write_synthetic_dataset(tmp_path / name, "one_step_foot", samples=n, seed=seed)
+    data, test = (load_motion(tmp_path / d, "one_step_foot") for d in ("train", "test"))
+    result = train(FAST, data, test)
+    classifier = result.classifier
+    assert classifier.spec.touchdown_targets_s == (0.2, 0.4)
+    assert _outputs(classifier) == classifier.spec.outputs == 3
+    assert result.test.accuracy > 0.9
+    p = classifier.predict_proba(test.features)
+    assert p.shape == (len(test),) and np.allclose(p, result.test_probabilities)
+    loaded = load_classifier(save_classifier(classifier, tmp_path / "saved"))
+    assert loaded.spec == classifier.spec
+    assert np.array_equal(loaded.predict_proba(test.features), p)
+    plain = train(replace(FAST, touchdown_targets=False), data, test)
+    assert plain.classifier.spec.touchdown_targets_s == ()
+    assert _outputs(plain.classifier) == 1
 
 
 # --- MLflow tracking, registry, champion rule --------------------------------------------------

@@ -212,6 +212,9 @@ class TrainConfig:
         calibrate: Temperature scaling on the validation split.
         threshold: Probability from which a problem is predicted captured [-].
         seed: Root seed; member k uses ``seed + k`` [-].
+        touchdown_targets: One-step motions also learn "captured with a touch-down at or
+            before t" for the labeler's earlier touch-down times, as auxiliary outputs
+            (:mod:`captrain.train`).
         num_threads: ``torch.set_num_threads`` during the job (restored after) [-].
         register: Register the model as ``capturability-<motion>`` and apply the champion
             rule.
@@ -234,6 +237,7 @@ class TrainConfig:
     calibrate: bool = True
     threshold: float = 0.5
     seed: int = 0
+    touchdown_targets: bool = True
     num_threads: int = 1
     register: bool = True
     accuracy_floor: float = 0.9

@@ -96,6 +96,7 @@ def settings_of(cfg: TrainConfig) -> TrainSettings:
         calibrate=cfg.calibrate,
         threshold=cfg.threshold,
         seed=cfg.seed,
+        touchdown_targets=cfg.touchdown_targets,
     )
 
 
