@@ -125,6 +125,11 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="train on the capture label alone (default: conf's touchdown_targets)",
     )
+    parser.add_argument(
+        "--no-reason-targets",
+        action="store_true",
+        help="no reason output (default: conf's reason_targets)",
+    )
     parser.add_argument("--seed", type=int, default=None, help="default: conf's")
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = parser.parse_args(argv)
@@ -137,6 +142,8 @@ def main(argv: list[str] | None = None) -> None:
         defaults = replace(defaults, learning_rate=args.learning_rate)
     if args.no_touchdown_targets:
         defaults = replace(defaults, touchdown_targets=False)
+    if args.no_reason_targets:
+        defaults = replace(defaults, reason_targets=False)
     if args.seed is not None:
         defaults = replace(defaults, seed=args.seed)
     settings = settings_of(defaults)  # the cap-train defaults, one place

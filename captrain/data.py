@@ -54,6 +54,8 @@ class LabelledData:
             test metric is computed on.
         touchdown_s: ``(n,)`` touch-down time of a one-step capture [s], NaN where not
             captured or for zero-step (``None``: not read); not part of the examples hash.
+        reasons: ``(n,)`` the labeler's ``reason`` (``captured`` or the check that failed;
+            ``None``: not read); not part of the examples hash.
     """
 
     motion: str
@@ -66,6 +68,7 @@ class LabelledData:
     content_sha256: str = ""
     examples_sha256: str = ""
     touchdown_s: npt.NDArray[np.float64] | None = None
+    reasons: npt.NDArray[np.str_] | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -85,6 +88,7 @@ class LabelledData:
             self.content_sha256,
             examples_sha256(ids, x, y, self.feature_names),
             None if self.touchdown_s is None else self.touchdown_s[mask],
+            None if self.reasons is None else self.reasons[mask],
         )
 
 
@@ -127,7 +131,7 @@ def read_shards(paths: Sequence[Path], motion: str) -> LabelledData:
     """
     names = feature_names(CaptureMotion(motion))
     table = pads.dataset([str(p) for p in paths], format="parquet").to_table(
-        columns=["sample_id", *names, "captured", "touchdown_s"]
+        columns=["sample_id", *names, "captured", "touchdown_s", "reason"]
     )
     table = table.sort_by("sample_id")
     captured = table.column("captured").to_numpy(zero_copy_only=False)
@@ -147,6 +151,7 @@ def read_shards(paths: Sequence[Path], motion: str) -> LabelledData:
         dropped_null=int((~keep).sum()),
         examples_sha256=examples_sha256(sample_ids, features, labels, names),
         touchdown_s=touchdown[keep],
+        reasons=np.asarray(table.column("reason").to_pylist(), dtype=str)[keep],
     )
 
 

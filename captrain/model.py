@@ -3,8 +3,10 @@
 Each member is the paper's fully connected network (ReLU hidden layers, dropout between
 them, one capture logit out). A one-step classifier may have auxiliary outputs beside it
 (``ClassifierSpec.touchdown_targets_s``): one logit per earlier touch-down time ``t`` of the
-labeler, of "captured with a touch-down at or before ``t``", trained with the capture logit
-and never used at inference (:mod:`captrain.train`). The classifier holds the input
+labeler, of "captured with a touch-down at or before ``t``"; and any classifier may have the
+logits of the labeler's reason (``ClassifierSpec.reason_classes``: captured, or which check
+failed). They are trained with the capture logit and never used at inference
+(:mod:`captrain.train`). The classifier holds the input
 normalisation ``z = (x - mean) / std`` (fitted on the training split) and the temperature
 ``T`` as buffers, so they are saved and loaded with the weights. Its probability is
 ``sigmoid(logit(p_bar) / T)`` where ``p_bar`` is the members' mean probability (for one
@@ -40,7 +42,9 @@ class ClassifierSpec:
         dropout: Dropout probability between layers.
         ensemble: Number of member networks K.
         touchdown_targets_s: Touch-down times [s] of the auxiliary outputs (empty: none);
-            output 0 is always the capture logit.
+            output 0 is always the capture logit, these follow it.
+        reason_classes: Reasons of the auxiliary softmax outputs that follow those (empty:
+            none).
     """
 
     motion: str
@@ -50,11 +54,12 @@ class ClassifierSpec:
     dropout: float = 0.1
     ensemble: int = 1
     touchdown_targets_s: tuple[float, ...] = ()
+    reason_classes: tuple[str, ...] = ()
 
     @property
     def outputs(self) -> int:
         """Logits a member puts out: the capture logit and the auxiliary ones."""
-        return 1 + len(self.touchdown_targets_s)
+        return 1 + len(self.touchdown_targets_s) + len(self.reason_classes)
 
     def __post_init__(self) -> None:
         if self.ensemble < 1:
@@ -67,6 +72,12 @@ class ClassifierSpec:
         if any(t <= 0.0 for t in times) or list(times) != sorted(set(times)):
             raise ValueError(
                 f"touchdown_targets_s must be increasing positive times [s], got {times}"
+            )
+        if len(set(self.reason_classes)) != len(self.reason_classes) or (
+            len(self.reason_classes) == 1
+        ):
+            raise ValueError(
+                f"reason_classes must be distinct and none or at least 2, got {self.reason_classes}"
             )
 
 
@@ -159,6 +170,7 @@ def load_spec(folder: Path) -> ClassifierSpec:
     raw["hidden"] = tuple(raw["hidden"])
     # absent from folders saved before the auxiliary outputs existed: none
     raw["touchdown_targets_s"] = tuple(float(t) for t in raw.get("touchdown_targets_s", ()))
+    raw["reason_classes"] = tuple(str(r) for r in raw.get("reason_classes", ()))
     return ClassifierSpec(**raw)
 
 

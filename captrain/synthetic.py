@@ -2,7 +2,8 @@
 
 For tests and demos of training without the optimiser: problems on a flat left sole with
 a perturbed CoM and a horizontal push; the real features of :mod:`capgen.features`; the
-label ``captured = features @ weights + bias > 0`` (a known, learnable rule); a share of
+label ``captured = features @ weights + bias > 0`` (a known, learnable rule), with a reason
+and (one-step) a touch-down time that follow the rule's margin; a share of
 rows marked not evaluated (``captured`` null). Shards, metadata and manifest are those of
 :mod:`capgen.generation`, so :func:`capgen.shards.validate_dataset` accepts the folder.
 """
@@ -70,6 +71,14 @@ def _touchdowns(motion: str, margin: npt.NDArray[np.float64]) -> list[float | No
     return [0.2 if m > 1.0 else 0.4 if m > 0.5 else 0.6 for m in margin.tolist()]
 
 
+def _reason(captured: bool, margin: float) -> str:
+    """A labeler reason for a synthetic label: far from the boundary the CoM cannot even be
+    placed (``initial_state_unreachable``), nearer it the dynamics fail."""
+    if captured:
+        return "captured"
+    return "initial_state_unreachable" if margin < -1.0 else "dynamics_infeasible"
+
+
 def write_synthetic_dataset(
     root: Path,
     motion: str = "zero_step",
@@ -109,14 +118,13 @@ def write_synthetic_dataset(
         features = problem_features(problems)
         labels = rule.labels(features)
         null = rng.uniform(size=rows) < null_fraction
-        touchdowns = _touchdowns(motion, features @ np.asarray(rule.weights) + rule.bias)
+        margin = features @ np.asarray(rule.weights) + rule.bias
+        touchdowns = _touchdowns(motion, margin)
         results = [
             CaptureResult(None, "error:Synthetic")
             if z
-            else CaptureResult(
-                bool(y), "captured" if y else "synthetic_rule", touchdown_s=t if y else None
-            )
-            for y, z, t in zip(labels, null, touchdowns, strict=True)
+            else CaptureResult(bool(y), _reason(bool(y), float(m)), touchdown_s=t if y else None)
+            for y, z, t, m in zip(labels, null, touchdowns, margin, strict=True)
         ]
         ids = shards.sample_ids(motion, seed, index, rows)
         table = shards.build_shard_table(

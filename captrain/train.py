@@ -1,12 +1,19 @@
 """Training: hash split, K members with early stopping, temperature scaling, test metrics.
 
-Beyond the paper, a one-step classifier learns auxiliary targets that the labeler already
-produced (``touchdown_targets``): it tries the touch-downs 0.2, 0.4 and 0.6 s in turn, so for
-every sample "captured with a touch-down at or before 0.2 s" and "... 0.4 s" are known, nested
-inside "captured". Each is one more output of the network, trained with the capture logit
-(equal weights); early stopping, calibration and every metric use the capture logit only.
-On 18k one-step-foot samples this lowered the validation cross-entropy in each of 4 seeds
-(0.192 -> 0.179 mean) and raised test accuracy by 0.1-1.3 points (docs/results.md).
+Beyond the paper, a classifier also learns auxiliary targets that the labeler produced
+anyway, as more outputs of the same network:
+
+- ``touchdown_targets`` (one-step motions): the labeler tries the touch-downs 0.2, 0.4 and
+  0.6 s in turn, so "captured with a touch-down at or before 0.2 s" and "... 0.4 s" are known
+  for every sample, nested inside "captured" (one logit each);
+- ``reason_targets``: the labeler's ``reason``, ``captured`` or the check of the most
+  advanced attempt that failed (:data:`REASON_CLASSES`, one softmax), which says how a
+  negative failed.
+
+Each task weighs the same in the loss; early stopping, calibration and every metric use the
+capture logit only. On 18k one-step-foot samples the two together lowered the validation
+cross-entropy of the capture label in each of 4 seeds and raised test accuracy by about a
+point (docs/results.md).
 
 :func:`train` is pure (no MLflow): it takes the labelled data, returns a :class:`TrainResult`
 and reports each epoch through an optional callback. Every member is trained under its own
@@ -28,6 +35,7 @@ from torch import nn
 from capgen.capture.labeler import CaptureSettings
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION
+from capgen.kinodynamics.optimizer import REASONS, UNDECIDED
 from captrain.data import LabelledData, split, subset_mask
 from captrain.errors import CaptrainError
 from captrain.metrics import ClassificationReport, classification_report
@@ -54,6 +62,7 @@ class TrainSettings:
         seed: Root seed; member k uses ``seed + k``.
         touchdown_targets: For a one-step motion, also learn "captured with a touch-down at
             or before t" for the labeler's earlier touch-down times (see the module doc).
+        reason_targets: Also learn the labeler's reason (see the module doc).
     """
 
     hidden: tuple[int, ...] = (256, 256, 256)
@@ -69,6 +78,7 @@ class TrainSettings:
     threshold: float = 0.5
     seed: int = 0
     touchdown_targets: bool = True
+    reason_targets: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 < self.train_fraction <= 1.0:
@@ -146,6 +156,7 @@ def train(
         settings.dropout,
         settings.ensemble,
         touchdown_targets_of(data, settings.touchdown_targets),
+        reason_classes_of(data, settings.reason_targets),
     )
     with torch.random.fork_rng(devices=[]):  # construction draws initial weights
         torch.manual_seed(settings.seed)
@@ -202,6 +213,36 @@ def touchdown_targets_of(data: LabelledData, enabled: bool) -> tuple[float, ...]
     return tuple(float(t) for t in times[:-1])
 
 
+#: The labeler's reasons of a decided label (``captured`` for ``feasible``), in the order of
+#: its checks: the classes of ``reason_targets``.
+REASON_CLASSES: tuple[str, ...] = (
+    "captured",
+    *(r for r in REASONS if r != "feasible" and r not in UNDECIDED),
+)
+
+
+def reason_classes_of(data: LabelledData, enabled: bool) -> tuple[str, ...]:
+    """:data:`REASON_CLASSES` when ``enabled``, else none.
+
+    Raises:
+        CaptrainError: the data has no reasons, or one that is not a decided label's.
+    """
+    if not enabled:
+        return ()
+    fix = "set reason_targets=false to train on the capture label alone"
+    if data.reasons is None:
+        raise CaptrainError(f"reason_targets: the {data.motion} data has no reasons; {fix}")
+    unknown = sorted(set(data.reasons.tolist()) - set(REASON_CLASSES))
+    if unknown:
+        raise CaptrainError(
+            f"reason_targets: reasons {unknown[:5]} of the {data.motion} data are not among "
+            f"{REASON_CLASSES}; {fix}"
+        )
+    if not np.array_equal(data.reasons == "captured", data.labels):
+        raise CaptrainError(f"reason_targets: reason 'captured' disagrees with captured; {fix}")
+    return REASON_CLASSES
+
+
 def training_targets(data: LabelledData, touchdowns_s: tuple[float, ...]) -> torch.Tensor:
     """``(n, 1 + len(touchdowns_s))`` float targets: captured, then for each ``t`` captured
     with a touch-down at or before ``t``."""
@@ -211,6 +252,15 @@ def training_targets(data: LabelledData, touchdowns_s: tuple[float, ...]) -> tor
         touchdown = np.nan_to_num(data.touchdown_s, nan=np.inf)
         columns += [data.labels & (touchdown <= t + 1e-9) for t in touchdowns_s]
     return torch.as_tensor(np.column_stack(columns), dtype=torch.float32)
+
+
+def reason_targets(data: LabelledData, classes: tuple[str, ...]) -> torch.Tensor | None:
+    """``(n,)`` index of each row's reason in ``classes`` (``None`` without classes)."""
+    if not classes:
+        return None
+    assert data.reasons is not None  # checked by reason_classes_of
+    index = {c: i for i, c in enumerate(classes)}
+    return torch.as_tensor([index[r] for r in data.reasons.tolist()], dtype=torch.long)
 
 
 def _tensors(data: LabelledData) -> tuple[torch.Tensor, torch.Tensor]:
@@ -231,6 +281,7 @@ def _fit_member(
     touchdowns = classifier.spec.touchdown_targets_s
     z_train = classifier.normalise(_tensors(train_split)[0])
     y_train = training_targets(train_split, touchdowns)
+    r_train = reason_targets(train_split, classifier.spec.reason_classes)
     z_val = classifier.normalise(_tensors(val_split)[0])
     y_val = _tensors(val_split)[1]
     with torch.random.fork_rng(devices=[]):
@@ -242,7 +293,9 @@ def _fit_member(
         optimiser = torch.optim.Adam(member.parameters(), lr=settings.learning_rate)
         best = (float("inf"), 0, {n: t.clone() for n, t in member.state_dict().items()})
         for epoch in range(1, settings.max_epochs + 1):
-            train_loss, train_acc = _epoch(member, optimiser, z_train, y_train, settings, generator)
+            train_loss, train_acc = _epoch(
+                member, optimiser, z_train, y_train, r_train, settings, generator
+            )
             val_loss, val_acc = _evaluate(member, z_val, y_val)
             log = EpochLog(k, epoch, train_loss, train_acc, val_loss, val_acc)
             history.append(log)
@@ -261,18 +314,27 @@ def _epoch(
     optimiser: torch.optim.Optimizer,
     z: torch.Tensor,
     y: torch.Tensor,
+    reasons: torch.Tensor | None,
     settings: TrainSettings,
     generator: torch.Generator,
 ) -> tuple[float, float]:
-    """One pass over shuffled mini-batches of ``(n, outputs)`` targets ``y``, minimising
-    the mean cross-entropy of the outputs; returns the capture output's (mean loss, accuracy)
-    seen in training."""
+    """One pass over shuffled mini-batches, minimising the mean over tasks of their
+    cross-entropy: the ``(n, b)`` binary targets ``y`` (the capture label first) on the first
+    ``b`` outputs, the reason indices ``reasons`` (if any) on the softmax of the rest.
+    Returns the capture output's (mean loss, accuracy) seen in training."""
     member.train()
     loss_fn = nn.BCEWithLogitsLoss(reduction="sum")
+    binary = y.shape[1]
+    tasks = binary + (reasons is not None)
     total_loss, correct = 0.0, 0
     for batch in torch.randperm(len(y), generator=generator).split(settings.batch_size):
         logits = member(z[batch])
-        loss = loss_fn(logits, y[batch]) / y.shape[1]
+        loss = loss_fn(logits[:, :binary], y[batch])
+        if reasons is not None:
+            loss = loss + nn.functional.cross_entropy(
+                logits[:, binary:], reasons[batch], reduction="sum"
+            )
+        loss = loss / tasks
         optimiser.zero_grad()
         (loss / len(batch)).backward()
         optimiser.step()

@@ -25,6 +25,8 @@ threshold: 0.5            # [-] predicted captured when probability >= threshold
 seed: 0                   # [-] member k uses seed + k
 touchdown_targets: true   # one-step: also learn "captured with touch-down <= 0.2 s / 0.4 s"
                           # (auxiliary outputs; the capture output alone is used)
+reason_targets: true      # also learn the labeler's reason (captured / which check failed),
+                          # an auxiliary softmax output
 num_threads: 1            # [-] torch.set_num_threads for the job (restored after)
 register: true            # register capturability-<motion>, apply the champion rule
 accuracy_floor: 0.9       # [-] test accuracy needed to become champion

@@ -50,7 +50,15 @@ from captrain.metrics import (
 from captrain.model import load_classifier, save_classifier
 from captrain.registry import CHAMPION, promote_if_better, registered_name
 from captrain.synthetic import write_synthetic_dataset
-from captrain.train import TrainSettings, touchdown_targets_of, train, training_targets
+from captrain.train import (
+    REASON_CLASSES,
+    TrainSettings,
+    reason_classes_of,
+    reason_targets,
+    touchdown_targets_of,
+    train,
+    training_targets,
+)
 from workflows import train as train_cli
 from workflows.config import CONF_DIR, MlflowConfig, TrainConfig
 
@@ -332,13 +340,39 @@ def test_touchdown_targets_are_nested_in_the_capture_label(tmp_path: Path) -> No
         touchdown_targets_of(odd, True)
 
 
+def test_reason_targets_are_the_labelers_decided_reasons(tmp_path: Path) -> None:
+    data = load_motion(write_synthetic_dataset(tmp_path, samples=300).parent, "zero_step")
+    assert REASON_CLASSES == (
+        "captured",
+        "initial_state_unreachable",
+        "dynamics_infeasible",
+        "kinematics_unreachable",
+        "no_consensus",
+        "torque_limit",
+    )
+    assert reason_classes_of(data, True) == REASON_CLASSES
+    assert reason_classes_of(data, False) == ()
+    assert reason_targets(data, ()) is None
+    index = reason_targets(data, REASON_CLASSES)
+    assert index is not None and data.reasons is not None
+    assert [REASON_CLASSES[i] for i in index.tolist()] == data.reasons.tolist()
+    assert np.array_equal(index.numpy() == 0, data.labels)
+    assert {"initial_state_unreachable", "dynamics_infeasible"} <= set(data.reasons.tolist())
+    odd = replace(data, reasons=np.where(data.labels, "captured", "solver_failed"))
+    with pytest.raises(CaptrainError, match=r"reasons \['solver_failed'\] .* are not among"):
+        reason_classes_of(odd, True)
+    flipped = replace(data, labels=~data.labels)
+    with pytest.raises(CaptrainError, match="reason 'captured' disagrees with captured"):
+        reason_classes_of(flipped, True)
+
+
 def _outputs(classifier: torch.nn.Module) -> int:
     """Logits the last layer of the first member puts out."""
     linear = [m for m in classifier.modules() if isinstance(m, torch.nn.Linear)]
     return linear[-1].out_features
 
 
-def test_a_one_step_classifier_with_touchdown_outputs_predicts_capture_only(
+def test_a_classifier_with_auxiliary_outputs_predicts_capture_only(
     tmp_path: Path,
 ) -> None:
     for name, seed, n in (("train", 1, 600), ("test", 2, 300)):
@@ -347,15 +381,16 @@ def test_a_one_step_classifier_with_touchdown_outputs_predicts_capture_only(
     result = train(FAST, data, test)
     classifier = result.classifier
     assert classifier.spec.touchdown_targets_s == (0.2, 0.4)
-    assert _outputs(classifier) == classifier.spec.outputs == 3
+    assert classifier.spec.reason_classes == REASON_CLASSES
+    assert _outputs(classifier) == classifier.spec.outputs == 1 + 2 + 6
     assert result.test.accuracy > 0.9
     p = classifier.predict_proba(test.features)
     assert p.shape == (len(test),) and np.allclose(p, result.test_probabilities)
     loaded = load_classifier(save_classifier(classifier, tmp_path / "saved"))
     assert loaded.spec == classifier.spec
     assert np.array_equal(loaded.predict_proba(test.features), p)
-    plain = train(replace(FAST, touchdown_targets=False), data, test)
-    assert plain.classifier.spec.touchdown_targets_s == ()
+    plain = train(replace(FAST, touchdown_targets=False, reason_targets=False), data, test)
+    assert plain.classifier.spec.touchdown_targets_s == plain.classifier.spec.reason_classes == ()
     assert _outputs(plain.classifier) == 1
 
 

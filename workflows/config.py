@@ -215,6 +215,8 @@ class TrainConfig:
         touchdown_targets: One-step motions also learn "captured with a touch-down at or
             before t" for the labeler's earlier touch-down times, as auxiliary outputs
             (:mod:`captrain.train`).
+        reason_targets: Also learn the labeler's reason (captured or which check failed) as
+            an auxiliary softmax output (:mod:`captrain.train`).
         num_threads: ``torch.set_num_threads`` during the job (restored after) [-].
         register: Register the model as ``capturability-<motion>`` and apply the champion
             rule.
@@ -238,6 +240,7 @@ class TrainConfig:
     threshold: float = 0.5
     seed: int = 0
     touchdown_targets: bool = True
+    reason_targets: bool = True
     num_threads: int = 1
     register: bool = True
     accuracy_floor: float = 0.9

@@ -97,6 +97,7 @@ def settings_of(cfg: TrainConfig) -> TrainSettings:
         threshold=cfg.threshold,
         seed=cfg.seed,
         touchdown_targets=cfg.touchdown_targets,
+        reason_targets=cfg.reason_targets,
     )
 
 
