@@ -4,10 +4,11 @@
     .venv/bin/python benchmarks/inference.py --json --model models:/capturability-zero_step@champion
 
 Without ``--model`` a classifier of the shipped architecture (``--hidden``, default 3 x 256,
-one-step inputs) is built with random weights: speed does not depend on the weights. Prints, as
-its last line, a JSON object with ``queries_per_s`` (batches of 1024 one-step inputs) and
-``batch_300_ms`` (300 queries, one Worst-case CoM expansion of the planner), both medians over
-repeats, with ``torch.set_num_threads(1)``.
+one-step inputs, the auxiliary outputs of ``cap-train``'s defaults) is built with random
+weights: speed does not depend on the weights. Prints, as its last line, a JSON object with
+``queries_per_s`` (batches of 1024 one-step inputs) and ``batch_300_ms`` (300 queries, one
+Worst-case CoM expansion of the planner), both medians over repeats, with
+``torch.set_num_threads(1)``.
 """
 
 from __future__ import annotations
@@ -23,10 +24,12 @@ from datetime import datetime, timezone
 import numpy as np
 import torch
 
+from capgen.capture.labeler import CaptureSettings
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from capgen.machine import cpu_model
 from captrain.inference import CapturabilityModel
 from captrain.model import CapturabilityClassifier, ClassifierSpec
+from captrain.train import REASON_CLASSES
 
 
 def _timed(fn: object, repeats: int) -> float:
@@ -60,7 +63,15 @@ def main() -> None:
         motion = "one_step_foot"
         names = feature_names(motion)
         widths = tuple(int(w) for w in args.hidden.split(","))
-        spec = ClassifierSpec(motion, tuple(names), FEATURE_SCHEMA_VERSION, widths)
+        spec = ClassifierSpec(
+            motion,
+            tuple(names),
+            FEATURE_SCHEMA_VERSION,
+            widths,
+            # the auxiliary outputs cap-train gives a one-step model by default
+            touchdown_targets_s=CaptureSettings().touchdown_times[:-1],
+            reason_classes=REASON_CLASSES,
+        )
         classifier = CapturabilityClassifier(spec).eval()
         predict, hidden = classifier.predict_proba, args.hidden
     rng = np.random.default_rng(0)
