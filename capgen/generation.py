@@ -25,6 +25,7 @@ import json
 import subprocess
 import sys
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -526,9 +527,18 @@ def generate(
     plans = [_prepare(s, out, sampler, featuriser, code, extra) for s in settings]
 
     def write_manifest(plan: _MotionPlan) -> None:
-        shards.write_json_atomic(
-            _manifest(plan, code, extra, complete=True), plan.motion_dir / shards.MANIFEST_NAME
-        )
+        """Rewrite a motion's manifest while the run goes on or fails: a progress record
+        only (the shards are the data, and the end of a run writes it again), so a failed
+        write warns and never stops the run or hides the error that ended it."""
+        path = plan.motion_dir / shards.MANIFEST_NAME
+        try:
+            shards.write_json_atomic(_manifest(plan, code, extra, complete=True), path)
+        except Exception as e:  # a progress record must not end the run
+            warnings.warn(
+                f"{path}: progress not recorded ({type(e).__name__}: {e})",
+                RuntimeWarning,
+                stacklevel=2,
+            )
 
     try:
         computed = _run(

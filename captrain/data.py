@@ -56,6 +56,8 @@ class LabelledData:
             captured or for zero-step (``None``: not read); not part of the examples hash.
         reasons: ``(n,)`` the labeler's ``reason`` (``captured`` or the check that failed;
             ``None``: not read); not part of the examples hash.
+        touchdown_times_s: The touch-down times [s] the labeler tried, from the manifest's
+            settings (``None``: not known, e.g. shards read without their manifest).
     """
 
     motion: str
@@ -69,6 +71,7 @@ class LabelledData:
     examples_sha256: str = ""
     touchdown_s: npt.NDArray[np.float64] | None = None
     reasons: npt.NDArray[np.str_] | None = None
+    touchdown_times_s: tuple[float, ...] | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -77,18 +80,14 @@ class LabelledData:
         """The rows where ``mask`` is true: the file hashes and counts are the whole
         dataset's, ``examples_sha256`` is that of the rows kept."""
         ids, x, y = self.sample_ids[mask], self.features[mask], self.labels[mask]
-        return LabelledData(
-            self.motion,
-            self.feature_names,
-            ids,
-            x,
-            y,
-            self.dropped_null,
-            self.manifest_sha256,
-            self.content_sha256,
-            examples_sha256(ids, x, y, self.feature_names),
-            None if self.touchdown_s is None else self.touchdown_s[mask],
-            None if self.reasons is None else self.reasons[mask],
+        return replace(
+            self,
+            sample_ids=ids,
+            features=x,
+            labels=y,
+            examples_sha256=examples_sha256(ids, x, y, self.feature_names),
+            touchdown_s=None if self.touchdown_s is None else self.touchdown_s[mask],
+            reasons=None if self.reasons is None else self.reasons[mask],
         )
 
 
@@ -113,10 +112,12 @@ def load_motion(root: Path, motion: str) -> LabelledData:
     if str(version) != str(FEATURE_SCHEMA_VERSION):
         raise FeatureSchemaError(f"{folder / MANIFEST_NAME}", FEATURE_SCHEMA_VERSION, version)
     shard_hashes = "\n".join(str(e["sha256"]) for e in manifest["shards"])
+    times = manifest.get("settings", {}).get("capture", {}).get("touchdown_times")
     return replace(
         read_shards([folder / str(e["file"]) for e in manifest["shards"]], motion),
         manifest_sha256=file_sha256(folder / MANIFEST_NAME),
         content_sha256=hashlib.sha256(shard_hashes.encode()).hexdigest(),
+        touchdown_times_s=None if times is None else tuple(float(t) for t in times),
     )
 
 

@@ -11,9 +11,11 @@ anyway, as more outputs of the same network:
   negative failed.
 
 Each task weighs the same in the loss; early stopping, calibration and every metric use the
-capture logit only. On 18k one-step-foot samples the two together lowered the validation
-cross-entropy of the capture label in each of 4 seeds and raised test accuracy by about a
-point (docs/results.md).
+capture logit only. On 23k one-step-foot samples (labeler v6) they raised test accuracy
+from 91.2 to 91.9 % with the defaults, and in a one-off check at Adam 5e-4 they lowered the
+validation cross-entropy of the capture label in each of 4 seeds, +1.1 points of accuracy
+on average; on 100k zero-step samples (v7) the reason output gave 97.6 -> 97.9 %
+(docs/results.md, "Auxiliary targets").
 
 :func:`train` is pure (no MLflow): it takes the labelled data, returns a :class:`TrainResult`
 and reports each epoch through an optional callback. Every member is trained under its own
@@ -187,14 +189,19 @@ def train(
 def touchdown_targets_of(data: LabelledData, enabled: bool) -> tuple[float, ...]:
     """Touch-down times [s] of the auxiliary outputs: the labeler's touch-down times but the
     last (whose target is "captured" itself) for a one-step motion when ``enabled``, else
-    none.
+    none. The times are those the data's manifest records (``LabelledData.touchdown_times_s``),
+    else the labeler's defaults.
+
+    A capture at a later touch-down counts as a miss at the earlier ones even when an earlier
+    attempt was undecided (``solver_failed``): the shards keep the final reason only, not
+    every attempt's. On the v7 data no row is unlabelled, so such attempts are rare.
 
     Raises:
         CaptrainError: a captured row has no ``touchdown_s``, or one the labeler does not try.
     """
     if not enabled or not CaptureMotion(data.motion).is_one_step:
         return ()
-    times = CaptureSettings().touchdown_times
+    times = data.touchdown_times_s or CaptureSettings().touchdown_times
     fix = "set touchdown_targets=false to train on the capture label alone"
     if data.touchdown_s is None:
         raise CaptrainError(f"touchdown_targets: the {data.motion} data has no touchdown_s; {fix}")

@@ -338,6 +338,8 @@ def test_touchdown_targets_are_nested_in_the_capture_label(tmp_path: Path) -> No
     odd = replace(data, touchdown_s=np.where(data.labels, 0.3, np.nan))
     with pytest.raises(CaptrainError, match=r"\[0.3\] are not the labeler's touch-down times"):
         touchdown_targets_of(odd, True)
+    # times the manifest records win over the labeler's defaults
+    assert touchdown_targets_of(replace(odd, touchdown_times_s=(0.3, 0.5)), True) == (0.3,)
 
 
 def test_reason_targets_are_the_labelers_decided_reasons(tmp_path: Path) -> None:
@@ -392,6 +394,14 @@ def test_a_classifier_with_auxiliary_outputs_predicts_capture_only(
     plain = train(replace(FAST, touchdown_targets=False, reason_targets=False), data, test)
     assert plain.classifier.spec.touchdown_targets_s == plain.classifier.spec.reason_classes == ()
     assert _outputs(plain.classifier) == 1
+    # a folder saved before the auxiliary outputs existed: no such keys in spec.json
+    legacy = save_classifier(plain.classifier, tmp_path / "legacy")
+    spec = json.loads((legacy / "spec.json").read_text())
+    del spec["touchdown_targets_s"], spec["reason_classes"]
+    (legacy / "spec.json").write_text(json.dumps(spec))
+    old = load_classifier(legacy)
+    assert old.spec == plain.classifier.spec
+    assert np.array_equal(old.predict_proba(test.features), plain.test_probabilities)
 
 
 # --- MLflow tracking, registry, champion rule --------------------------------------------------
