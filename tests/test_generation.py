@@ -397,7 +397,22 @@ def test_cli_run_tracks_in_a_local_store_and_resumes(ray_session: str, tmp_path:
     first = generate_cli.run(cfg, sampler=standin_sampler())
     assert mlflow.active_run() is None
     _check_mlflow_run(uri, _last_run_id(uri), 12)
+    # a driver killed with its machine left its run RUNNING; the next generation ends it
+    client = mlflow.MlflowClient(uri)
+    experiment = client.get_experiment_by_name("capgen")
+    assert experiment is not None
+    stale = client.create_run(experiment.experiment_id, run_name="killed driver")
+    for key, value in generate_cli._params(cfg).items():
+        client.log_param(stale.info.run_id, key, value)
+    other = client.create_run(experiment.experiment_id, run_name="another folder")
+    client.log_param(other.info.run_id, "out", str(tmp_path / "elsewhere"))
     again = generate_cli.run(cfg, sampler=standin_sampler())
+    ended = client.get_run(stale.info.run_id)
+    resumed_by = _last_run_id(uri)
+    assert ended.info.status == "KILLED"
+    assert ended.data.tags[generate_cli.ENDED_BY_TAG] == resumed_by
+    assert client.get_run(resumed_by).data.tags["capgen.resumes_runs"] == stale.info.run_id
+    assert client.get_run(other.info.run_id).info.status == "RUNNING"
     assert again.motions[0].skipped == (0, 1, 2) and again.computed_samples == 0
     # a skipped shard keeps the record of the machine that labelled it
     shards_after = read_manifest(tmp_path / "data" / "zero_step")["shards"]

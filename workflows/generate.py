@@ -139,8 +139,11 @@ def run(
     started_ray = connect_ray(cfg.ray)
     run_name = cfg.mlflow.run_name or f"generate-{cfg.motion}-{cfg.seed}"
     try:
-        with mlflow.start_run(experiment_id=experiment_id, run_name=run_name):
+        with mlflow.start_run(experiment_id=experiment_id, run_name=run_name) as run:
             mlflow.log_params(_params(cfg))
+            ended = end_stale_runs(uri, experiment_id, cfg, run.info.run_id)
+            if ended:
+                mlflow.set_tag("capgen.resumes_runs", ",".join(ended))
             summary = generate(
                 settings,
                 cfg.out,
@@ -155,6 +158,42 @@ def run(
         if started_ray:
             ray.shutdown()
     return summary
+
+
+#: Tag set on a run that :func:`end_stale_runs` marked ``KILLED``.
+ENDED_BY_TAG = "capgen.ended_by"
+
+
+def end_stale_runs(
+    tracking_uri: str, experiment_id: str, cfg: GenerateConfig, current_run_id: str
+) -> list[str]:
+    """Mark ``KILLED`` the ``RUNNING`` generation runs of the same folder, motion and seed.
+
+    A driver killed with its machine or session never ends its MLflow run, which then shows
+    as running for ever. The next generation of the same data is what resumes that run's
+    work (the shards it finished are kept), so it ends the stale run, tags it with
+    :data:`ENDED_BY_TAG` (this run's id) and returns the ids it ended. Two drivers must not
+    write one folder at the same time, so a run found here is not alive.
+    """
+    client = mlflow.MlflowClient(tracking_uri)
+    params = _params(cfg)
+    query = " and ".join(
+        ["attributes.status = 'RUNNING'"]
+        + [f"params.{key} = {_quoted(str(params[key]))}" for key in ("out", "motion", "seed")]
+    )
+    ended = []
+    for stale in client.search_runs([experiment_id], filter_string=query):
+        if stale.info.run_id == current_run_id:
+            continue
+        client.set_tag(stale.info.run_id, ENDED_BY_TAG, current_run_id)
+        client.set_terminated(stale.info.run_id, status="KILLED")
+        ended.append(stale.info.run_id)
+    return ended
+
+
+def _quoted(value: str) -> str:
+    """``value`` as a string literal of an MLflow search filter."""
+    return f'"{value}"' if "'" in value else f"'{value}'"
 
 
 def _plain_config(cfg: GenerateConfig) -> dict[str, Any]:
@@ -268,8 +307,10 @@ if __name__ == "__main__":
 
 
 __all__ = [
+    "ENDED_BY_TAG",
     "connect_ray",
     "default_tracking_uri",
+    "end_stale_runs",
     "ensure_experiment",
     "generation_settings",
     "main",
