@@ -39,7 +39,9 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
+import pyarrow as pa  # noqa: E402
 import pyarrow.dataset as pads  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
 import torch  # noqa: E402
 
 from capgen.capture.problem import MOTIONS  # noqa: E402
@@ -79,18 +81,38 @@ def errors_by_reason(
     return {r: [wrong[r], n] for r, n in total.most_common()}
 
 
+def write_predictions(
+    path: Path, test: LabelledData, probabilities: npt.NDArray[np.floating[Any]]
+) -> None:
+    """Write ``sample_id``, the stored ``captured`` label and the model's calibrated
+    ``probability`` of every test sample to the Parquet file ``path`` (parents made)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table = pa.table(
+        {
+            "sample_id": pa.array([str(i) for i in test.sample_ids], pa.string()),
+            "captured": pa.array(np.asarray(test.labels, dtype=bool)),
+            "probability": pa.array(np.asarray(probabilities, dtype=np.float64)),
+        }
+    )
+    pq.write_table(table, path)
+
+
 def curve_point(
     settings: TrainSettings,
     data: LabelledData,
     test: LabelledData,
     fraction: float,
     reasons: dict[str, str],
+    predictions: Path | None = None,
 ) -> dict[str, Any]:
-    """Train on ``fraction`` of ``data`` (nested hash subsets) and score on ``test``."""
+    """Train on ``fraction`` of ``data`` (nested hash subsets) and score on ``test``; with
+    ``predictions``, write the test probabilities there (see :func:`write_predictions`)."""
     start = time.perf_counter()
     result = train(replace(settings, train_fraction=fraction), data, test)
     report = result.test
     predicted = result.test_probabilities >= settings.threshold
+    if predictions is not None:
+        write_predictions(predictions, test, result.test_probabilities)
     return {
         "fraction": fraction,
         "rows": int(subset_mask(data.sample_ids, fraction).sum()),
@@ -131,6 +153,13 @@ def main(argv: list[str] | None = None) -> None:
         help="no reason output (default: conf's reason_targets)",
     )
     parser.add_argument("--seed", type=int, default=None, help="default: conf's")
+    parser.add_argument(
+        "--predictions",
+        type=Path,
+        default=None,
+        help="write the last point's test predictions (sample_id, captured, probability) "
+        "to this Parquet file, e.g. for benchmarks/error_neighbourhood.py",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = parser.parse_args(argv)
     try:
@@ -161,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     points = []
     for fraction in fractions:
-        point = curve_point(settings, data, test, fraction, reasons)
+        point = curve_point(settings, data, test, fraction, reasons, args.predictions)
         points.append(point)
         print(
             f"  {fraction:g}: {point['rows']} rows, best epoch {point['best_epoch']}, "

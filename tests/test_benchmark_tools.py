@@ -74,3 +74,78 @@ def test_label_stability_runs_the_real_labeler_and_is_deterministic(tmp_path: Pa
     assert first["flip_fraction"] == first["flips"] / 3
     bad = subprocess.run([*argv[:-5], "--n", "999"], capture_output=True, text=True)
     assert bad.returncode != 0 and "--n: 999 is not in 1..40" in bad.stderr
+
+
+def test_error_groups_are_the_errors_and_the_learnt_rows_nearest_the_threshold() -> None:
+    select = _module("error_neighbourhood").select_groups
+    captured = np.array([True, True, False, False, True, False])
+    probability = np.array([0.9, 0.2, 0.7, 0.1, 0.55, 0.45])  # rows 1 and 2 are wrong
+    groups = select(captured, probability, 2, 0.5, np.random.default_rng(0))
+    assert groups["errors"].tolist() == [1, 2]
+    assert groups["control"].tolist() == [4, 5]  # |p - 0.5| = 0.05, the smallest learnt ones
+    few = select(captured, probability, 5, 0.5, np.random.default_rng(0))
+    assert few["errors"].tolist() == [1, 2] and len(few["control"]) == 4
+
+
+def test_error_neighbourhood_counts_agreement_and_isolated_labels() -> None:
+    summarise = _module("error_neighbourhood").summarise
+    stored = [True, False, True]
+    reasons = ["captured", "dynamics_infeasible", "captured"]
+    neighbours: list[list[tuple[bool | None, str]]] = [
+        [(True, "captured"), (True, "captured")],  # unanimous
+        [(True, "captured"), (None, "error:X")],  # isolated: no neighbour agrees
+        [(True, "captured"), (False, "torque_limit")],
+    ]
+    report = summarise(stored, reasons, neighbours)
+    assert report["samples"] == 3 and report["neighbour_labels"] == 6
+    assert report["agree_fraction"] == pytest.approx(3 / 6)
+    assert report["isolated"] == 1 and report["isolated_fraction"] == pytest.approx(1 / 3)
+    assert report["unanimous"] == 1
+    assert report["by_stored_reason"]["captured"] == {
+        "samples": 2,
+        "agree_fraction": pytest.approx(3 / 4),
+        "isolated": 0,
+    }
+    assert report["by_stored_reason"]["dynamics_infeasible"]["isolated"] == 1
+    assert report["neighbour_reasons"]["captured -> captured"] == 3
+
+
+def test_error_neighbourhood_runs_the_real_labeler_on_stored_predictions(tmp_path: Path) -> None:
+    """One error and one control sample, one neighbour each, with the real labeler; a
+    predictions file that does not match the data is refused, naming the option."""
+    import pyarrow as pa
+    import pyarrow.dataset as pads
+    import pyarrow.parquet as pq
+
+    write_synthetic_dataset(tmp_path, samples=20, seed=4, shard_size=20, null_fraction=0.0)
+    table = pads.dataset(tmp_path / "zero_step", format="parquet").to_table()
+    ids = table.column("sample_id").to_pylist()
+    captured = [bool(c) for c in table.column("captured").to_pylist()]
+    probability = [0.9 if c else 0.1 for c in captured]
+    probability[0] = 1.0 - probability[0]  # one error
+    predictions = tmp_path / "pred.parquet"
+    pq.write_table(
+        pa.table({"sample_id": ids, "captured": captured, "probability": probability}),
+        predictions,
+    )
+    argv = [sys.executable, str(BENCHMARKS / "error_neighbourhood.py"), "--data", str(tmp_path)]
+    argv += ["--motion", "zero_step", "--predictions", str(predictions)]
+    run = subprocess.run(
+        [*argv, "--n", "1", "--neighbours", "1", "--json"],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    assert report["test_rows"] == 20 and report["test_errors"] == 1
+    for group in ("errors", "control"):
+        assert report["groups"][group]["samples"] == 1
+        assert report["groups"][group]["neighbour_labels"] == 1
+    flipped = [not c for c in captured]
+    pq.write_table(
+        pa.table({"sample_id": ids, "captured": flipped, "probability": probability}),
+        predictions,
+    )
+    bad = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert bad.returncode != 0 and "--predictions" in bad.stderr and "differ" in bad.stderr

@@ -1,0 +1,253 @@
+"""Are a classifier's test errors wrong labels or unlearnt regions? Relabel their neighbours.
+
+Reads the test predictions that ``benchmarks/learning_curve.py --predictions FILE`` writes
+(``sample_id``, stored ``captured``, calibrated ``probability``) and draws two groups of test
+samples of one motion:
+
+- ``errors``: ``--n`` samples the classifier gets wrong (``probability >= --threshold`` differs
+  from the stored label);
+- ``control``: ``--n`` correctly classified samples, those whose probabilities are nearest the
+  threshold (as close to the decision boundary as a classifier can tell, but learnt).
+
+Each sample's problem gets ``--neighbours`` perturbed copies (the CoM moved by ``--com-mm`` in
+a random direction, each linear momentum component scaled by ``1 + --momentum-rel * N(0, 1)``,
+:func:`label_stability.perturbed`), labelled with this checkout's labeler (default
+``CaptureSettings``; it must be the labeler that made the data). What the neighbours say:
+
+- an error whose neighbours share its stored label lies inside a region of that label that the
+  classifier has not learnt: more data, or a better model, can fix it;
+- an error whose neighbours all take the other label (``isolated``) is a label that disagrees
+  with everything around it: optimiser noise that no smooth classifier should learn, so the
+  share of such errors bounds what more data can buy.
+
+The control group says what "near the boundary" looks like for labels the classifier did
+learn. With ``--json`` the last line of stdout is::
+
+    {"data", "motion", "predictions", "n", "neighbours", "com_mm", "momentum_rel", "threshold",
+     "seed", "test_rows", "test_errors", "seconds",
+     "groups": {"errors" | "control": {"samples", "neighbour_labels", "agree_fraction",
+                "isolated", "isolated_fraction", "unanimous", "by_stored_reason":
+                {reason: {"samples", "agree_fraction", "isolated"}},
+                "neighbour_reasons": {"<stored> -> <neighbour>": count}}}}
+
+where ``agree_fraction`` is the share of neighbour labels equal to the stored label,
+``isolated`` counts samples with no neighbour agreeing and ``unanimous`` samples with every
+neighbour agreeing. Run as ``.venv/bin/python benchmarks/error_neighbourhood.py --data
+/work/data/capture-v7/test --motion one_step_foot --predictions /tmp/foot_pred.parquet --n 60
+--json``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
+import argparse  # noqa: E402
+import importlib.util  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections import Counter  # noqa: E402
+from pathlib import Path  # noqa: E402
+from types import ModuleType  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+import numpy.typing as npt  # noqa: E402
+import pyarrow as pa  # noqa: E402
+import pyarrow.compute as pc  # noqa: E402
+import pyarrow.dataset as pads  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+
+from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
+from capgen.capture.problem import MOTIONS, CaptureProblem  # noqa: E402
+from capgen.robot import load_robot, load_robot_config  # noqa: E402
+from capgen.shards import MANIFEST_NAME, problems_from_table  # noqa: E402
+
+PROGRESS_EVERY = 10
+
+
+def _sibling(name: str) -> ModuleType:
+    """A script of this folder as a module (``benchmarks/`` is not a package)."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+perturbed = _sibling("label_stability").perturbed
+
+
+def select_groups(
+    captured: npt.NDArray[np.bool_],
+    probability: npt.NDArray[np.floating[Any]],
+    n: int,
+    threshold: float,
+    rng: np.random.Generator,
+) -> dict[str, npt.NDArray[np.intp]]:
+    """Row indices of the two groups: ``errors``, up to ``n`` misclassified rows drawn at
+    random, and ``control``, the ``n`` correctly classified rows nearest the threshold."""
+    predicted = probability >= threshold
+    wrong = np.flatnonzero(predicted != captured)
+    right = np.flatnonzero(predicted == captured)
+    errors = np.sort(rng.choice(wrong, min(n, len(wrong)), replace=False))
+    nearest = right[np.argsort(np.abs(probability[right] - threshold), kind="stable")[:n]]
+    return {"errors": errors, "control": np.sort(nearest)}
+
+
+def summarise(
+    stored: list[bool], reasons: list[str], neighbours: list[list[tuple[bool | None, str]]]
+) -> dict[str, Any]:
+    """Agreement of each sample's neighbour labels with its stored label (see module doc).
+
+    A neighbour the labeler could not decide (``None``) counts as not agreeing."""
+    agree = [sum(c == s for c, _ in labels) for s, labels in zip(stored, neighbours, strict=True)]
+    total = sum(len(labels) for labels in neighbours)
+    by_reason: dict[str, dict[str, Any]] = {}
+    for reason in sorted(set(reasons)):
+        rows = [i for i, r in enumerate(reasons) if r == reason]
+        count = sum(len(neighbours[i]) for i in rows)
+        by_reason[reason] = {
+            "samples": len(rows),
+            "agree_fraction": sum(agree[i] for i in rows) / count if count else None,
+            "isolated": sum(agree[i] == 0 for i in rows),
+        }
+    transitions: Counter[str] = Counter(
+        f"{reason} -> {neighbour_reason}"
+        for reason, labels in zip(reasons, neighbours, strict=True)
+        for _, neighbour_reason in labels
+    )
+    isolated = sum(a == 0 for a in agree)
+    return {
+        "samples": len(stored),
+        "neighbour_labels": total,
+        "agree_fraction": sum(agree) / total if total else None,
+        "isolated": isolated,
+        "isolated_fraction": isolated / len(stored) if stored else None,
+        "unanimous": sum(a == len(labels) for a, labels in zip(agree, neighbours, strict=True)),
+        "by_stored_reason": by_reason,
+        "neighbour_reasons": dict(transitions.most_common()),
+    }
+
+
+def _test_table(data: Path, motion: str) -> pa.Table:
+    folder = data / motion
+    if not (folder / MANIFEST_NAME).is_file():
+        raise SystemExit(f"--data: {folder} has no {MANIFEST_NAME}; give the test dataset folder")
+    table = pads.dataset(folder, format="parquet").to_table()
+    return table.filter(pc.is_valid(table.column("captured")))
+
+
+def _predictions(path: Path, table: pa.Table) -> tuple[pa.Table, pa.Table]:
+    """The prediction rows and the test rows, both in the order of the predictions."""
+    if not path.is_file():
+        raise SystemExit(
+            f"--predictions: {path} does not exist; write it with benchmarks/learning_curve.py "
+            "--predictions FILE"
+        )
+    predictions = pq.read_table(path)
+    missing = {"sample_id", "captured", "probability"} - set(predictions.column_names)
+    if missing:
+        raise SystemExit(f"--predictions: {path} lacks the columns {sorted(missing)}")
+    index = pc.index_in(predictions.column("sample_id"), table.column("sample_id"))
+    if index.null_count:
+        raise SystemExit(
+            f"--predictions: {index.null_count} sample ids of {path} are not labelled test "
+            "samples of --data/--motion; give the test set the predictions were made on"
+        )
+    rows = table.take(index)
+    if rows.column("captured").to_pylist() != predictions.column("captured").to_pylist():
+        raise SystemExit(f"--predictions: the labels in {path} differ from those of --data")
+    return predictions, rows
+
+
+def neighbourhood(
+    data: Path,
+    motion: str,
+    predictions_path: Path,
+    n: int,
+    neighbours: int,
+    com_mm: float,
+    momentum_rel: float,
+    threshold: float,
+    seed: int,
+    robot: str,
+) -> dict[str, Any]:
+    """Relabel the neighbours of both groups; see the module docstring."""
+    if n < 1 or neighbours < 1:
+        raise SystemExit("--n and --neighbours: give at least 1")
+    predictions, table = _predictions(predictions_path, _test_table(data, motion))
+    captured = np.asarray(predictions.column("captured").to_pylist(), dtype=bool)
+    probability = np.asarray(predictions.column("probability").to_numpy(), dtype=float)
+    rng = np.random.default_rng(seed)
+    groups = select_groups(captured, probability, n, threshold, rng)
+    labeler = CaptureLabeler(load_robot(load_robot_config(robot)), CaptureSettings())
+    start = time.perf_counter()
+    report: dict[str, Any] = {}
+    for name, rows in groups.items():
+        subset = table.take(rows)
+        problems: list[CaptureProblem] = problems_from_table(subset)
+        stored = [bool(c) for c in subset.column("captured").to_pylist()]
+        reasons = [str(r) for r in subset.column("reason").to_pylist()]
+        labels: list[list[tuple[bool | None, str]]] = []
+        for i, problem in enumerate(problems):
+            results = [
+                labeler.label_safely(perturbed(problem, com_mm * 1e-3, momentum_rel, rng))
+                for _ in range(neighbours)
+            ]
+            labels.append([(r.captured, r.reason) for r in results])
+            if (i + 1) % PROGRESS_EVERY == 0:
+                print(f"{name}: {i + 1}/{len(problems)}", file=sys.stderr, flush=True)
+        report[name] = summarise(stored, reasons, labels)
+    return {
+        "data": str(data),
+        "motion": motion,
+        "predictions": str(predictions_path),
+        "n": n,
+        "neighbours": neighbours,
+        "com_mm": com_mm,
+        "momentum_rel": momentum_rel,
+        "threshold": threshold,
+        "seed": seed,
+        "test_rows": len(captured),
+        "test_errors": int(((probability >= threshold) != captured).sum()),
+        "seconds": time.perf_counter() - start,
+        "groups": report,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the check; see the module docstring."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, required=True, help="test dataset folder (DIR)")
+    parser.add_argument("--motion", required=True, choices=MOTIONS)
+    parser.add_argument("--predictions", type=Path, required=True, help="learning_curve.py's")
+    parser.add_argument("--n", type=int, default=60, help="samples per group")
+    parser.add_argument("--neighbours", type=int, default=4, help="perturbed copies a sample")
+    parser.add_argument("--com-mm", type=float, default=5.0, help="CoM move [mm]")
+    parser.add_argument("--momentum-rel", type=float, default=0.01, help="relative, per axis")
+    parser.add_argument("--threshold", type=float, default=0.5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--robot", default="talos")
+    parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
+    args = parser.parse_args(argv)
+    report = neighbourhood(
+        args.data,
+        args.motion,
+        args.predictions,
+        args.n,
+        args.neighbours,
+        args.com_mm,
+        args.momentum_rel,
+        args.threshold,
+        args.seed,
+        args.robot,
+    )
+    print(json.dumps(report) if args.json else json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
