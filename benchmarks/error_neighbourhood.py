@@ -1,8 +1,10 @@
 """Are a classifier's test errors wrong labels or unlearnt regions? Relabel their neighbours.
 
 Reads the test predictions that ``benchmarks/learning_curve.py --predictions FILE`` writes
-(``sample_id``, stored ``captured``, calibrated ``probability``) and draws two groups of test
-samples of one motion:
+(``sample_id``, stored ``captured``, calibrated ``probability``), or makes them with a trained
+model (``--model``: a model folder such as ``models/zero_step`` or a registry URI, loaded by
+:class:`captrain.inference.CapturabilityModel`, the test set validated first), and draws two
+groups of test samples of one motion:
 
 - ``errors``: ``--n`` samples the classifier gets wrong (``probability >= --threshold`` differs
   from the stored label);
@@ -23,8 +25,8 @@ a random direction, each linear momentum component scaled by ``1 + --momentum-re
 The control group says what "near the boundary" looks like for labels the classifier did
 learn. With ``--json`` the last line of stdout is::
 
-    {"data", "motion", "predictions", "n", "neighbours", "com_mm", "momentum_rel", "threshold",
-     "seed", "test_rows", "test_errors", "seconds",
+    {"data", "motion", "predictions", "model", "n", "neighbours", "com_mm", "momentum_rel",
+     "threshold", "seed", "test_rows", "test_errors", "seconds",
      "groups": {"errors" | "control": {"samples", "neighbour_labels", "agree_fraction",
                 "isolated", "isolated_fraction", "unanimous", "by_stored_reason":
                 {reason: {"samples", "agree_fraction", "isolated"}},
@@ -65,6 +67,8 @@ from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
 from capgen.capture.problem import MOTIONS, CaptureProblem  # noqa: E402
 from capgen.robot import load_robot, load_robot_config  # noqa: E402
 from capgen.shards import MANIFEST_NAME, problems_from_table  # noqa: E402
+from captrain.data import load_motion  # noqa: E402
+from captrain.inference import CapturabilityModel  # noqa: E402
 
 PROGRESS_EVERY = 10
 
@@ -141,8 +145,27 @@ def _test_table(data: Path, motion: str) -> pa.Table:
     return table.filter(pc.is_valid(table.column("captured")))
 
 
-def _predictions(path: Path, table: pa.Table) -> tuple[pa.Table, pa.Table]:
-    """The prediction rows and the test rows, both in the order of the predictions."""
+def model_predictions(model: str, data: Path, motion: str) -> pa.Table:
+    """``sample_id``, ``captured`` and the model's ``probability`` of every labelled test
+    sample of ``data/<motion>`` (validated by :func:`captrain.data.load_motion`)."""
+    classifier = CapturabilityModel.load(model)
+    if classifier.motion != motion:
+        raise SystemExit(f"--model: {model} is a {classifier.motion} model, not {motion}")
+    test = load_motion(data, motion)
+    return pa.table(
+        {
+            "sample_id": pa.array([str(i) for i in test.sample_ids], pa.string()),
+            "captured": pa.array(np.asarray(test.labels, dtype=bool)),
+            "probability": pa.array(classifier.predict_proba(test.features)),
+        }
+    )
+
+
+def _predictions(path: Path | pa.Table, table: pa.Table) -> tuple[pa.Table, pa.Table]:
+    """The prediction rows (a file, or a table already made) and the test rows, both in the
+    order of the predictions."""
+    if isinstance(path, pa.Table):
+        return _matched(path, table, "--model")
     if not path.is_file():
         raise SystemExit(
             f"--predictions: {path} does not exist; write it with benchmarks/learning_curve.py "
@@ -152,22 +175,26 @@ def _predictions(path: Path, table: pa.Table) -> tuple[pa.Table, pa.Table]:
     missing = {"sample_id", "captured", "probability"} - set(predictions.column_names)
     if missing:
         raise SystemExit(f"--predictions: {path} lacks the columns {sorted(missing)}")
+    return _matched(predictions, table, f"--predictions: {path}")
+
+
+def _matched(predictions: pa.Table, table: pa.Table, where: str) -> tuple[pa.Table, pa.Table]:
     index = pc.index_in(predictions.column("sample_id"), table.column("sample_id"))
     if index.null_count:
         raise SystemExit(
-            f"--predictions: {index.null_count} sample ids of {path} are not labelled test "
-            "samples of --data/--motion; give the test set the predictions were made on"
+            f"{where}: {index.null_count} sample ids are not labelled test samples of "
+            "--data/--motion; give the test set the predictions were made on"
         )
     rows = table.take(index)
     if rows.column("captured").to_pylist() != predictions.column("captured").to_pylist():
-        raise SystemExit(f"--predictions: the labels in {path} differ from those of --data")
+        raise SystemExit(f"{where}: the labels differ from those of --data")
     return predictions, rows
 
 
 def neighbourhood(
     data: Path,
     motion: str,
-    predictions_path: Path,
+    predictions_path: Path | None,
     n: int,
     neighbours: int,
     com_mm: float,
@@ -175,11 +202,17 @@ def neighbourhood(
     threshold: float,
     seed: int,
     robot: str,
+    model: str | None = None,
 ) -> dict[str, Any]:
     """Relabel the neighbours of both groups; see the module docstring."""
     if n < 1 or neighbours < 1:
         raise SystemExit("--n and --neighbours: give at least 1")
-    predictions, table = _predictions(predictions_path, _test_table(data, motion))
+    if (predictions_path is None) == (model is None):
+        raise SystemExit("--predictions or --model: give exactly one")
+    table = _test_table(data, motion)
+    source = model_predictions(model, data, motion) if model is not None else predictions_path
+    assert source is not None
+    predictions, table = _predictions(source, table)
     captured = np.asarray(predictions.column("captured").to_pylist(), dtype=bool)
     probability = np.asarray(predictions.column("probability").to_numpy(), dtype=float)
     rng = np.random.default_rng(seed)
@@ -205,7 +238,8 @@ def neighbourhood(
     return {
         "data": str(data),
         "motion": motion,
-        "predictions": str(predictions_path),
+        "predictions": None if predictions_path is None else str(predictions_path),
+        "model": model,
         "n": n,
         "neighbours": neighbours,
         "com_mm": com_mm,
@@ -224,7 +258,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, required=True, help="test dataset folder (DIR)")
     parser.add_argument("--motion", required=True, choices=MOTIONS)
-    parser.add_argument("--predictions", type=Path, required=True, help="learning_curve.py's")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--predictions", type=Path, help="learning_curve.py --predictions file")
+    source.add_argument("--model", help="model folder or registry URI to predict with")
     parser.add_argument("--n", type=int, default=60, help="samples per group")
     parser.add_argument("--neighbours", type=int, default=4, help="perturbed copies a sample")
     parser.add_argument("--com-mm", type=float, default=5.0, help="CoM move [mm]")
@@ -245,6 +281,7 @@ def main(argv: list[str] | None = None) -> None:
         args.threshold,
         args.seed,
         args.robot,
+        args.model,
     )
     print(json.dumps(report) if args.json else json.dumps(report, indent=1))
 

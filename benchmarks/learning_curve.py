@@ -33,7 +33,7 @@ import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections import Counter  # noqa: E402
-from dataclasses import asdict, replace  # noqa: E402
+from dataclasses import asdict, fields, replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -43,6 +43,7 @@ import pyarrow as pa  # noqa: E402
 import pyarrow.dataset as pads  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 import torch  # noqa: E402
+import yaml  # noqa: E402
 
 from capgen.capture.problem import MOTIONS  # noqa: E402
 from captrain.data import LabelledData, load_motion, read_shards, subset_mask  # noqa: E402
@@ -79,6 +80,22 @@ def errors_by_reason(
         total[reason] += 1
         wrong[reason] += int(bool(p) != bool(y))
     return {r: [wrong[r], n] for r, n in total.most_common()}
+
+
+def with_overrides(
+    config: TrainConfig, overrides: list[str], parser: argparse.ArgumentParser
+) -> TrainConfig:
+    """``config`` with each ``FIELD=VALUE`` of ``overrides`` applied (VALUE read as YAML);
+    an unknown field or a malformed item is a usage error naming it."""
+    names = {f.name for f in fields(TrainConfig)} - {"data", "test_data", "mlflow", "motion"}
+    for item in overrides:
+        name, sep, text = item.partition("=")
+        if not sep or name not in names:
+            parser.error(
+                f"--set {item!r}: give FIELD=VALUE with FIELD one of {', '.join(sorted(names))}"
+            )
+        config = replace(config, **{name: yaml.safe_load(text)})
+    return config
 
 
 def write_predictions(
@@ -154,6 +171,15 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--seed", type=int, default=None, help="default: conf's")
     parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="any other cap-train setting (a TrainConfig field, YAML value), repeatable: "
+        "--set max_epochs=600 --set hidden=[512,512,512]",
+    )
+    parser.add_argument(
         "--predictions",
         type=Path,
         default=None,
@@ -175,6 +201,7 @@ def main(argv: list[str] | None = None) -> None:
         defaults = replace(defaults, reason_targets=False)
     if args.seed is not None:
         defaults = replace(defaults, seed=args.seed)
+    defaults = with_overrides(defaults, args.overrides, parser)
     settings = settings_of(defaults)  # the cap-train defaults, one place
     torch.set_num_threads(defaults.num_threads)
 

@@ -149,3 +149,11 @@ def test_error_neighbourhood_runs_the_real_labeler_on_stored_predictions(tmp_pat
     )
     bad = subprocess.run(argv, capture_output=True, text=True, timeout=600)
     assert bad.returncode != 0 and "--predictions" in bad.stderr and "differ" in bad.stderr
+    shipped = str(BENCHMARKS.parent / "models" / "zero_step")
+    by_model = [*argv[:-2], "--model", shipped, "--n", "1", "--neighbours", "1", "--json"]
+    run = subprocess.run(by_model, check=True, capture_output=True, text=True, timeout=600)
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    assert report["model"] == shipped and report["predictions"] is None
+    assert report["test_rows"] == 20 and report["groups"]["control"]["samples"] == 1
+    both = subprocess.run([*argv, "--model", shipped], capture_output=True, text=True)
+    assert both.returncode != 0 and "not allowed with argument" in both.stderr
