@@ -13,7 +13,8 @@ tracked runs). With ``--json`` the last line of stdout is::
     {"motion", "train", "test", "shards", "rows", "captured_fraction", "test_rows",
      "settings", "date", "points": [{"fraction", "rows", "n_train", "n_val", "best_epoch",
      "temperature", "precision", "precision_ci", "recall", "recall_ci", "accuracy",
-     "accuracy_ci", "roc_auc", "brier", "ece", "wall_s",
+     "accuracy_ci", "specificity", "balanced_precision", "balanced_precision_ci",
+     "balanced_accuracy", "balanced_accuracy_ci", "roc_auc", "brier", "ece", "wall_s",
      "test_errors_by_reason": {reason: [errors, samples]}}]}
 
 Run as ``.venv/bin/python benchmarks/learning_curve.py --motion one_step_foot --train
@@ -143,6 +144,11 @@ def curve_point(
         "recall_ci": list(report.recall_ci),
         "accuracy": report.accuracy,
         "accuracy_ci": list(report.accuracy_ci),
+        "specificity": report.specificity,
+        "balanced_precision": report.balanced_precision,
+        "balanced_precision_ci": list(report.balanced_precision_ci),
+        "balanced_accuracy": report.balanced_accuracy,
+        "balanced_accuracy_ci": list(report.balanced_accuracy_ci),
         "roc_auc": report.roc_auc,
         "brier": report.brier,
         "ece": report.ece,

@@ -1,6 +1,13 @@
 """Test-set metrics of a binary classifier: pure numpy, no plotting.
 
-Precision, recall and accuracy come with 95 % Wilson score intervals; ROC AUC is the
+Precision, recall and accuracy come with 95 % Wilson score intervals. Precision and accuracy
+depend on the share of captures in the test set (its prevalence); recall and specificity do
+not. The *balanced* figures are those the same classifier would score on a test set with as
+many captures as non-captures: ``balanced_accuracy = (recall + specificity) / 2`` and
+``balanced_precision = recall / (recall + 1 - specificity)``. They compare a test set of any
+balance with one of 50 % (the paper's four precision / recall / accuracy triples each imply a
+test set 48-53 % captured, docs/results.md); their 95 % intervals are normal (delta method)
+intervals from the two independent binomials, clipped to [0, 1]. ROC AUC is the
 Mann-Whitney statistic (ties count one half); the Brier score is the mean squared error of
 the probability; the expected calibration error (ECE) is
 ``sum_b n_b / n * |accuracy_b - confidence_b|`` over equal-width probability bins.
@@ -131,16 +138,70 @@ class ClassificationReport:
     brier: float
     ece: float
 
+    @property
+    def specificity(self) -> float:
+        """Share of the non-captures predicted not captured (NaN without non-captures)."""
+        return self.tn / (self.tn + self.fp) if self.tn + self.fp else float("nan")
+
+    @property
+    def specificity_ci(self) -> tuple[float, float]:
+        """95 % Wilson interval of :attr:`specificity`."""
+        return wilson_interval(self.tn, self.tn + self.fp)
+
+    @property
+    def balanced_accuracy(self) -> float:
+        """Accuracy on a test set half captures: ``(recall + specificity) / 2``."""
+        return (self.recall + self.specificity) / 2.0
+
+    @property
+    def balanced_accuracy_ci(self) -> tuple[float, float]:
+        """95 % normal interval of :attr:`balanced_accuracy`."""
+        variance = (self._variance(self.recall, self.tp + self.fn)) / 4.0
+        variance += self._variance(self.specificity, self.tn + self.fp) / 4.0
+        return _clipped_interval(self.balanced_accuracy, variance)
+
+    @property
+    def balanced_precision(self) -> float:
+        """Precision on a test set half captures: ``recall / (recall + 1 - specificity)``
+        (NaN when nothing would be predicted captured)."""
+        a, b = self.recall, 1.0 - self.specificity
+        return a / (a + b) if a + b > 0 else float("nan")
+
+    @property
+    def balanced_precision_ci(self) -> tuple[float, float]:
+        """95 % delta-method interval of :attr:`balanced_precision`."""
+        a, b = self.recall, 1.0 - self.specificity
+        if not a + b > 0:
+            return 0.0, 1.0
+        var_a = self._variance(a, self.tp + self.fn)
+        var_b = self._variance(b, self.tn + self.fp)
+        variance = (b * b * var_a + a * a * var_b) / (a + b) ** 4
+        return _clipped_interval(self.balanced_precision, variance)
+
+    @staticmethod
+    def _variance(p: float, trials: int) -> float:
+        """Binomial variance of a proportion; infinite (a (0, 1) interval) without trials."""
+        return p * (1.0 - p) / trials if trials else float("inf")
+
     def as_metrics(self, prefix: str = "test_") -> dict[str, float]:
         """Flat ``{name: value}`` for MLflow (intervals as ``_lo``/``_hi``)."""
         out: dict[str, float] = {}
-        for name in ("accuracy", "precision", "recall"):
+        names = ("accuracy", "precision", "recall", "specificity")
+        for name in (*names, "balanced_accuracy", "balanced_precision"):
             lo, hi = getattr(self, f"{name}_ci")
             out |= {f"{prefix}{name}": getattr(self, name)}
             out |= {f"{prefix}{name}_ci95_lo": lo, f"{prefix}{name}_ci95_hi": hi}
         out |= {f"{prefix}roc_auc": self.roc_auc, f"{prefix}brier": self.brier}
         out |= {f"{prefix}ece": self.ece, f"{prefix}n": float(self.n)}
         return out
+
+
+def _clipped_interval(centre: float, variance: float) -> tuple[float, float]:
+    """``centre +- z sqrt(variance)`` clipped to [0, 1] (``(0, 1)`` when undefined)."""
+    if not (np.isfinite(centre) and np.isfinite(variance)):
+        return 0.0, 1.0
+    half = Z_95 * float(np.sqrt(variance))
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def classification_report(

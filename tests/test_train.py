@@ -112,6 +112,38 @@ def test_classification_report_counts_and_intervals() -> None:
     metrics = r.as_metrics()
     assert metrics["test_accuracy_ci95_lo"] == pytest.approx(0.4902, abs=1e-4)
     assert {"test_roc_auc", "test_brier", "test_ece", "test_recall_ci95_hi"} <= set(metrics)
+    assert r.specificity == pytest.approx(2 / 3) and r.specificity_ci == wilson_interval(2, 3)
+    assert metrics["test_balanced_accuracy"] == pytest.approx((6 / 7 + 2 / 3) / 2)
+    assert {"test_balanced_precision_ci95_lo", "test_specificity_ci95_hi"} <= set(metrics)
+
+
+def test_balanced_figures_are_those_of_the_same_classifier_on_a_half_captured_set() -> None:
+    """Recall 0.9 and specificity 0.8 (known answer): on a set 20 % captured the precision is
+    0.18 / (0.18 + 0.16) = 0.529; on a set half captured it is 0.9 / 1.1 = 0.818 and the
+    accuracy 0.85. Repeating the captures four times (the same classifier on a balanced set)
+    gives the same balanced figures, and there they equal the raw ones."""
+    # 100 captures (90 found), 400 non-captures (320 rejected).
+    labels = np.r_[np.ones(100, bool), np.zeros(400, bool)]
+    p = np.r_[np.full(90, 0.9), np.full(10, 0.1), np.full(80, 0.9), np.full(320, 0.1)]
+    r = classification_report(labels, p)
+    assert r.precision == pytest.approx(90 / 170) and r.accuracy == pytest.approx(410 / 500)
+    assert r.balanced_precision == pytest.approx(0.9 / 1.1)
+    assert r.balanced_accuracy == pytest.approx(0.85)
+    lo, hi = r.balanced_precision_ci
+    assert lo < r.balanced_precision < hi and hi - lo < 0.1
+    balanced = classification_report(
+        np.r_[np.tile(labels[:100], 4), labels[100:]], np.r_[np.tile(p[:100], 4), p[100:]]
+    )
+    assert balanced.precision == pytest.approx(balanced.balanced_precision)
+    assert balanced.accuracy == pytest.approx(balanced.balanced_accuracy)
+    assert balanced.balanced_precision == pytest.approx(r.balanced_precision)
+    # More test samples narrow the interval; an undefined figure gives (0, 1).
+    assert balanced.balanced_accuracy_ci[1] - balanced.balanced_accuracy_ci[0] < (
+        r.balanced_accuracy_ci[1] - r.balanced_accuracy_ci[0]
+    )
+    none_captured = classification_report(np.zeros(4, bool), np.full(4, 0.1))
+    assert np.isnan(none_captured.balanced_precision)
+    assert none_captured.balanced_precision_ci == (0.0, 1.0)
 
 
 # --- data ------------------------------------------------------------------------------------

@@ -322,6 +322,10 @@ def main(dict_cfg: DictConfig) -> None:
             f"{o.motion}: test accuracy {t.accuracy:.4f} [{lo:.4f}, {hi:.4f}], AUC "
             f"{t.roc_auc:.4f}, ECE {t.ece:.4f}; run {o.run_id}, version {o.model.version}"
         )
+        print(
+            f"  precision {t.precision:.4f}, recall {t.recall:.4f}; on a test set half "
+            f"captures: precision {t.balanced_precision:.4f}, accuracy {t.balanced_accuracy:.4f}"
+        )
         if o.promotion is not None:
             verdict = "champion" if o.promotion.promoted else "not promoted"
             print(f"  {verdict}: {o.promotion.reason}")
