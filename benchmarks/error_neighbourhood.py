@@ -14,29 +14,37 @@ groups of test samples of one motion:
 Each sample's problem gets ``--neighbours`` perturbed copies (the CoM moved by ``--com-mm`` in
 a random direction, each linear momentum component scaled by ``1 + --momentum-rel * N(0, 1)``,
 :func:`label_stability.perturbed`), labelled with this checkout's labeler (default
-``CaptureSettings``; it must be the labeler that made the data). What the neighbours say:
+``CaptureSettings`` and ``--robot``; a data set whose manifest records other labeler settings
+or another robot config is refused: run the tool from a checkout at the data's commit).
+What the neighbours say:
 
 - an error whose neighbours share its stored label lies inside a region of that label that the
   classifier has not learnt: more data, or a better model, can fix it;
-- an error whose neighbours all take the other label (``isolated``) is a label that disagrees
-  with everything around it: optimiser noise that no smooth classifier should learn, so the
-  share of such errors bounds what more data can buy.
+- an error whose decided neighbours all take the other label (``isolated``) is a label that
+  disagrees with everything around it: an isolated flip of the optimiser that no smooth
+  classifier should learn, so the share of such errors bounds what more data can buy.
 
-The control group says what "near the boundary" looks like for labels the classifier did
-learn. With ``--json`` the last line of stdout is::
+The test cannot see an optimiser that fails the same way over a whole region: its neighbours
+share the failure. The control group says what "near the boundary" looks like for labels the
+classifier did learn; it is chosen nearest the threshold, the errors are not, so each group's
+distance from the threshold (``probability_distance``: mean and median ``|p - threshold|``)
+is reported beside it. A neighbour the labeler could not decide (``captured`` null) is
+counted in ``undecided`` and left out of the agreement. With ``--json`` the last line of
+stdout is::
 
     {"data", "motion", "predictions", "model", "n", "neighbours", "com_mm", "momentum_rel",
      "threshold", "seed", "test_rows", "test_errors", "seconds",
-     "groups": {"errors" | "control": {"samples", "neighbour_labels", "agree_fraction",
-                "isolated", "isolated_fraction", "unanimous", "by_stored_reason":
+     "groups": {"errors" | "control": {"samples", "probability_distance": {"mean",
+                "median"}, "neighbour_labels", "undecided", "agree_fraction", "isolated",
+                "isolated_fraction", "unanimous", "by_stored_reason":
                 {reason: {"samples", "agree_fraction", "isolated"}},
                 "neighbour_reasons": {"<stored> -> <neighbour>": count}}}}
 
-where ``agree_fraction`` is the share of neighbour labels equal to the stored label,
-``isolated`` counts samples with no neighbour agreeing and ``unanimous`` samples with every
-neighbour agreeing. Run as ``.venv/bin/python benchmarks/error_neighbourhood.py --data
-/work/data/capture-v7/test --motion one_step_foot --predictions /tmp/foot_pred.parquet --n 60
---json``.
+where ``agree_fraction`` is the share of decided neighbour labels equal to the stored label,
+``isolated`` counts samples with decided neighbours of which none agrees and ``unanimous``
+samples with every neighbour decided and agreeing. Run as ``.venv/bin/python
+benchmarks/error_neighbourhood.py --data /work/data/capture-v7/test --motion one_step_foot
+--predictions /tmp/foot_pred.parquet --n 60 --json``.
 """
 
 from __future__ import annotations
@@ -52,6 +60,7 @@ import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections import Counter  # noqa: E402
+from dataclasses import asdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 from types import ModuleType  # noqa: E402
 from typing import Any  # noqa: E402
@@ -65,8 +74,8 @@ import pyarrow.parquet as pq  # noqa: E402
 
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
 from capgen.capture.problem import MOTIONS, CaptureProblem  # noqa: E402
-from capgen.robot import load_robot, load_robot_config  # noqa: E402
-from capgen.shards import MANIFEST_NAME, problems_from_table  # noqa: E402
+from capgen.robot import RobotConfig, load_robot, load_robot_config  # noqa: E402
+from capgen.shards import MANIFEST_NAME, problems_from_table, read_manifest  # noqa: E402
 from captrain.data import load_motion  # noqa: E402
 from captrain.inference import CapturabilityModel  # noqa: E402
 
@@ -107,34 +116,57 @@ def summarise(
 ) -> dict[str, Any]:
     """Agreement of each sample's neighbour labels with its stored label (see module doc).
 
-    A neighbour the labeler could not decide (``None``) counts as not agreeing."""
-    agree = [sum(c == s for c, _ in labels) for s, labels in zip(stored, neighbours, strict=True)]
-    total = sum(len(labels) for labels in neighbours)
+    Undecided neighbours (``None``) are counted apart and left out of the agreement."""
+    decided = [[c for c, _ in labels if c is not None] for labels in neighbours]
+    agree = [sum(c == s for c in labels) for s, labels in zip(stored, decided, strict=True)]
+    total = sum(len(labels) for labels in decided)
     by_reason: dict[str, dict[str, Any]] = {}
     for reason in sorted(set(reasons)):
         rows = [i for i, r in enumerate(reasons) if r == reason]
-        count = sum(len(neighbours[i]) for i in rows)
+        count = sum(len(decided[i]) for i in rows)
         by_reason[reason] = {
             "samples": len(rows),
             "agree_fraction": sum(agree[i] for i in rows) / count if count else None,
-            "isolated": sum(agree[i] == 0 for i in rows),
+            "isolated": sum(agree[i] == 0 < len(decided[i]) for i in rows),
         }
     transitions: Counter[str] = Counter(
         f"{reason} -> {neighbour_reason}"
         for reason, labels in zip(reasons, neighbours, strict=True)
         for _, neighbour_reason in labels
     )
-    isolated = sum(a == 0 for a in agree)
+    isolated = sum(a == 0 < len(labels) for a, labels in zip(agree, decided, strict=True))
     return {
         "samples": len(stored),
-        "neighbour_labels": total,
+        "neighbour_labels": sum(len(labels) for labels in neighbours),
+        "undecided": sum(len(labels) for labels in neighbours) - total,
         "agree_fraction": sum(agree) / total if total else None,
         "isolated": isolated,
         "isolated_fraction": isolated / len(stored) if stored else None,
-        "unanimous": sum(a == len(labels) for a, labels in zip(agree, neighbours, strict=True)),
+        "unanimous": sum(
+            a == len(labels) == len(all_labels)
+            for a, labels, all_labels in zip(agree, decided, neighbours, strict=True)
+        ),
         "by_stored_reason": by_reason,
         "neighbour_reasons": dict(transitions.most_common()),
     }
+
+
+def check_labeler(folder: Path, capture: CaptureSettings, robot: RobotConfig) -> None:
+    """Refuse a data set whose manifest records other labeler settings or robot config than
+    the ones this run labels the neighbours with (the comparison would mix two labelers)."""
+    settings = read_manifest(folder).get("settings", {})
+    mine = {"capture": asdict(capture), "robot": asdict(robot)}
+    differ = [
+        key
+        for key, value in mine.items()
+        if key in settings and json.loads(json.dumps(value)) != settings[key]
+    ]
+    if differ:
+        raise SystemExit(
+            f"--data: {folder} was labelled with other {' and '.join(differ)} settings than "
+            "this checkout's; run this tool from a checkout at the data's code_version "
+            f"(in {folder / MANIFEST_NAME})"
+        )
 
 
 def _test_table(data: Path, motion: str) -> pa.Table:
@@ -165,7 +197,7 @@ def _predictions(path: Path | pa.Table, table: pa.Table) -> tuple[pa.Table, pa.T
     """The prediction rows (a file, or a table already made) and the test rows, both in the
     order of the predictions."""
     if isinstance(path, pa.Table):
-        return _matched(path, table, "--model")
+        return _matched(path, table, "--model", "give the test set the model was scored on")
     if not path.is_file():
         raise SystemExit(
             f"--predictions: {path} does not exist; write it with benchmarks/learning_curve.py "
@@ -175,15 +207,22 @@ def _predictions(path: Path | pa.Table, table: pa.Table) -> tuple[pa.Table, pa.T
     missing = {"sample_id", "captured", "probability"} - set(predictions.column_names)
     if missing:
         raise SystemExit(f"--predictions: {path} lacks the columns {sorted(missing)}")
-    return _matched(predictions, table, f"--predictions: {path}")
+    return _matched(
+        predictions,
+        table,
+        f"--predictions: {path}",
+        "give the test set the predictions were made on",
+    )
 
 
-def _matched(predictions: pa.Table, table: pa.Table, where: str) -> tuple[pa.Table, pa.Table]:
+def _matched(
+    predictions: pa.Table, table: pa.Table, where: str, fix: str
+) -> tuple[pa.Table, pa.Table]:
     index = pc.index_in(predictions.column("sample_id"), table.column("sample_id"))
     if index.null_count:
         raise SystemExit(
             f"{where}: {index.null_count} sample ids are not labelled test samples of "
-            "--data/--motion; give the test set the predictions were made on"
+            f"--data/--motion; {fix}"
         )
     rows = table.take(index)
     if rows.column("captured").to_pylist() != predictions.column("captured").to_pylist():
@@ -210,6 +249,8 @@ def neighbourhood(
     if (predictions_path is None) == (model is None):
         raise SystemExit("--predictions or --model: give exactly one")
     table = _test_table(data, motion)
+    robot_config = load_robot_config(robot)
+    check_labeler(data / motion, CaptureSettings(), robot_config)
     source = model_predictions(model, data, motion) if model is not None else predictions_path
     assert source is not None
     predictions, table = _predictions(source, table)
@@ -217,7 +258,7 @@ def neighbourhood(
     probability = np.asarray(predictions.column("probability").to_numpy(), dtype=float)
     rng = np.random.default_rng(seed)
     groups = select_groups(captured, probability, n, threshold, rng)
-    labeler = CaptureLabeler(load_robot(load_robot_config(robot)), CaptureSettings())
+    labeler = CaptureLabeler(load_robot(robot_config), CaptureSettings())
     start = time.perf_counter()
     report: dict[str, Any] = {}
     for name, rows in groups.items():
@@ -234,7 +275,14 @@ def neighbourhood(
             labels.append([(r.captured, r.reason) for r in results])
             if (i + 1) % PROGRESS_EVERY == 0:
                 print(f"{name}: {i + 1}/{len(problems)}", file=sys.stderr, flush=True)
-        report[name] = summarise(stored, reasons, labels)
+        distance = np.abs(probability[rows] - threshold)
+        report[name] = {
+            "samples": len(rows),
+            "probability_distance": {
+                "mean": float(distance.mean()) if len(rows) else None,
+                "median": float(np.median(distance)) if len(rows) else None,
+            },
+        } | summarise(stored, reasons, labels)
     return {
         "data": str(data),
         "motion": motion,

@@ -44,7 +44,8 @@ import pyarrow as pa  # noqa: E402
 import pyarrow.dataset as pads  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 import torch  # noqa: E402
-import yaml  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+from omegaconf.errors import OmegaConfBaseException  # noqa: E402
 
 from capgen.capture.problem import MOTIONS  # noqa: E402
 from captrain.data import LabelledData, load_motion, read_shards, subset_mask  # noqa: E402
@@ -86,17 +87,23 @@ def errors_by_reason(
 def with_overrides(
     config: TrainConfig, overrides: list[str], parser: argparse.ArgumentParser
 ) -> TrainConfig:
-    """``config`` with each ``FIELD=VALUE`` of ``overrides`` applied (VALUE read as YAML);
-    an unknown field or a malformed item is a usage error naming it."""
+    """``config`` with each ``FIELD=VALUE`` of ``overrides`` applied, typed and checked by the
+    :class:`TrainConfig` schema as ``cap-train`` would; an unknown field, a malformed item or
+    a value of the wrong type is a usage error naming it."""
     names = {f.name for f in fields(TrainConfig)} - {"data", "test_data", "mlflow", "motion"}
     for item in overrides:
-        name, sep, text = item.partition("=")
+        name, sep, _ = item.partition("=")
         if not sep or name not in names:
             parser.error(
                 f"--set {item!r}: give FIELD=VALUE with FIELD one of {', '.join(sorted(names))}"
             )
-        config = replace(config, **{name: yaml.safe_load(text)})
-    return config
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(config), OmegaConf.from_dotlist(overrides))
+    except OmegaConfBaseException as error:
+        parser.error(f"--set: {error}".splitlines()[0])
+    result = OmegaConf.to_object(merged)
+    assert isinstance(result, TrainConfig)
+    return result
 
 
 def write_predictions(

@@ -6,8 +6,13 @@ not. The *balanced* figures are those the same classifier would score on a test 
 many captures as non-captures: ``balanced_accuracy = (recall + specificity) / 2`` and
 ``balanced_precision = recall / (recall + 1 - specificity)``. They compare a test set of any
 balance with one of 50 % (the paper's four precision / recall / accuracy triples each imply a
-test set 48-53 % captured, docs/results.md); their 95 % intervals are normal (delta method)
-intervals from the two independent binomials, clipped to [0, 1]. ROC AUC is the
+test set 47.6-53.3 % captured, docs/results.md). Their 95 % intervals are built from the
+Wilson intervals ``[l_R, u_R]`` of recall and ``[l_S, u_S]`` of specificity (two independent
+binomials), so that they never claim more than their parts: for the balanced accuracy
+Newcombe's MOVER interval of a mean of two proportions, ``BA - sqrt((R - l_R)^2 + (S -
+l_S)^2) / 2`` to ``BA + sqrt((u_R - R)^2 + (u_S - S)^2) / 2``; for the balanced precision,
+which rises with recall and falls with ``F = 1 - S``, the conservative ``[l_R / (l_R + 1 -
+l_S), u_R / (u_R + 1 - u_S)]``. ROC AUC is the
 Mann-Whitney statistic (ties count one half); the Brier score is the mean squared error of
 the probability; the expected calibration error (ECE) is
 ``sum_b n_b / n * |accuracy_b - confidence_b|`` over equal-width probability bins.
@@ -119,8 +124,9 @@ def expected_calibration_error(
 class ClassificationReport:
     """Metrics of probabilities against labels at a decision threshold.
 
-    Intervals are 95 % Wilson intervals; ``precision`` is NaN when nothing is predicted
-    captured, ``recall`` when nothing is captured.
+    Intervals are 95 % Wilson intervals, and for the balanced figures intervals built from
+    the Wilson intervals of recall and specificity (module doc); ``precision`` is NaN when
+    nothing is predicted captured, ``recall`` when nothing is captured.
     """
 
     n: int
@@ -155,33 +161,30 @@ class ClassificationReport:
 
     @property
     def balanced_accuracy_ci(self) -> tuple[float, float]:
-        """95 % normal interval of :attr:`balanced_accuracy`."""
-        variance = (self._variance(self.recall, self.tp + self.fn)) / 4.0
-        variance += self._variance(self.specificity, self.tn + self.fp) / 4.0
-        return _clipped_interval(self.balanced_accuracy, variance)
+        """95 % MOVER interval of :attr:`balanced_accuracy` (module doc)."""
+        r, sp = self.recall, self.specificity
+        if not (np.isfinite(r) and np.isfinite(sp)):
+            return 0.0, 1.0
+        (lr, ur), (ls, us) = self.recall_ci, self.specificity_ci
+        centre = (r + sp) / 2.0
+        lo = centre - float(np.hypot(r - lr, sp - ls)) / 2.0
+        hi = centre + float(np.hypot(ur - r, us - sp)) / 2.0
+        return max(0.0, lo), min(1.0, hi)
 
     @property
     def balanced_precision(self) -> float:
         """Precision on a test set half captures: ``recall / (recall + 1 - specificity)``
         (NaN when nothing would be predicted captured)."""
-        a, b = self.recall, 1.0 - self.specificity
-        return a / (a + b) if a + b > 0 else float("nan")
+        return _balanced_precision(self.recall, self.specificity)
 
     @property
     def balanced_precision_ci(self) -> tuple[float, float]:
-        """95 % delta-method interval of :attr:`balanced_precision`."""
-        a, b = self.recall, 1.0 - self.specificity
-        if not a + b > 0:
+        """95 % conservative interval of :attr:`balanced_precision` (module doc)."""
+        if not np.isfinite(self.balanced_precision):
             return 0.0, 1.0
-        var_a = self._variance(a, self.tp + self.fn)
-        var_b = self._variance(b, self.tn + self.fp)
-        variance = (b * b * var_a + a * a * var_b) / (a + b) ** 4
-        return _clipped_interval(self.balanced_precision, variance)
-
-    @staticmethod
-    def _variance(p: float, trials: int) -> float:
-        """Binomial variance of a proportion; infinite (a (0, 1) interval) without trials."""
-        return p * (1.0 - p) / trials if trials else float("inf")
+        (lr, ur), (ls, us) = self.recall_ci, self.specificity_ci
+        lo, hi = _balanced_precision(lr, ls), _balanced_precision(ur, us)
+        return (0.0 if np.isnan(lo) else lo), (1.0 if np.isnan(hi) else hi)
 
     def as_metrics(self, prefix: str = "test_") -> dict[str, float]:
         """Flat ``{name: value}`` for MLflow (intervals as ``_lo``/``_hi``)."""
@@ -196,12 +199,10 @@ class ClassificationReport:
         return out
 
 
-def _clipped_interval(centre: float, variance: float) -> tuple[float, float]:
-    """``centre +- z sqrt(variance)`` clipped to [0, 1] (``(0, 1)`` when undefined)."""
-    if not (np.isfinite(centre) and np.isfinite(variance)):
-        return 0.0, 1.0
-    half = Z_95 * float(np.sqrt(variance))
-    return max(0.0, centre - half), min(1.0, centre + half)
+def _balanced_precision(recall: float, specificity: float) -> float:
+    """``recall / (recall + 1 - specificity)``, NaN when that is 0 / 0 or undefined."""
+    denominator = recall + 1.0 - specificity
+    return recall / denominator if denominator > 0 else float("nan")
 
 
 def classification_report(

@@ -98,9 +98,12 @@ def test_error_neighbourhood_counts_agreement_and_isolated_labels() -> None:
     ]
     report = summarise(stored, reasons, neighbours)
     assert report["samples"] == 3 and report["neighbour_labels"] == 6
-    assert report["agree_fraction"] == pytest.approx(3 / 6)
+    assert report["undecided"] == 1  # left out of the agreement: 3 of 5 decided agree
+    assert report["agree_fraction"] == pytest.approx(3 / 5)
     assert report["isolated"] == 1 and report["isolated_fraction"] == pytest.approx(1 / 3)
     assert report["unanimous"] == 1
+    undecided_only = summarise([True], ["captured"], [[(None, "error:X")]])
+    assert undecided_only["isolated"] == 0 and undecided_only["agree_fraction"] is None
     assert report["by_stored_reason"]["captured"] == {
         "samples": 2,
         "agree_fraction": pytest.approx(3 / 4),
@@ -108,6 +111,24 @@ def test_error_neighbourhood_counts_agreement_and_isolated_labels() -> None:
     }
     assert report["by_stored_reason"]["dynamics_infeasible"]["isolated"] == 1
     assert report["neighbour_reasons"]["captured -> captured"] == 3
+
+
+def test_error_neighbourhood_refuses_data_of_another_labeler(tmp_path: Path) -> None:
+    from dataclasses import asdict
+
+    from capgen.capture.labeler import CaptureSettings
+    from capgen.robot import load_robot_config
+
+    check = _module("error_neighbourhood").check_labeler
+    capture, robot = CaptureSettings(), load_robot_config("talos")
+    settings = {"capture": asdict(capture), "robot": asdict(robot)}
+    manifest = tmp_path / "_manifest.json"
+    manifest.write_text(json.dumps({"shards": [], "settings": settings}))
+    check(tmp_path, capture, robot)  # the same labeler: accepted
+    settings["capture"]["dt"] = 0.05
+    manifest.write_text(json.dumps({"shards": [], "settings": settings}))
+    with pytest.raises(SystemExit, match=r"--data: .* other capture settings .*code_version"):
+        check(tmp_path, capture, robot)
 
 
 def test_error_neighbourhood_runs_the_real_labeler_on_stored_predictions(tmp_path: Path) -> None:
@@ -157,3 +178,19 @@ def test_error_neighbourhood_runs_the_real_labeler_on_stored_predictions(tmp_pat
     assert report["test_rows"] == 20 and report["groups"]["control"]["samples"] == 1
     both = subprocess.run([*argv, "--model", shipped], capture_output=True, text=True)
     assert both.returncode != 0 and "not allowed with argument" in both.stderr
+
+
+def test_learning_curve_set_overrides_are_typed_by_the_train_schema() -> None:
+    import argparse
+
+    from workflows.config import TrainConfig
+
+    with_overrides = _module("learning_curve").with_overrides
+    parser = argparse.ArgumentParser(prog="learning_curve.py")
+    base = TrainConfig(data="", test_data="")
+    config = with_overrides(base, ["max_epochs=600", "hidden=[512,512]", "ensemble=5"], parser)
+    assert (config.max_epochs, config.hidden, config.ensemble) == (600, [512, 512], 5)
+    assert config.learning_rate == base.learning_rate  # the rest untouched
+    for bad in (["max_epochs=abc"], ["no_such_field=1"], ["max_epochs"]):
+        with pytest.raises(SystemExit):
+            with_overrides(base, bad, parser)

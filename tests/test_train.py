@@ -141,6 +141,13 @@ def test_balanced_figures_are_those_of_the_same_classifier_on_a_half_captured_se
     assert balanced.balanced_accuracy_ci[1] - balanced.balanced_accuracy_ci[0] < (
         r.balanced_accuracy_ci[1] - r.balanced_accuracy_ci[0]
     )
+    # Built from the Wilson intervals of recall and specificity: never narrower than both.
+    (lr, _), (ls, _) = r.recall_ci, r.specificity_ci
+    assert r.balanced_precision_ci[0] == pytest.approx(lr / (lr + 1 - ls))
+    assert r.balanced_accuracy_ci[0] < r.balanced_accuracy
+    perfect = classification_report(np.array([True, False]), np.array([0.9, 0.1]))
+    assert perfect.balanced_accuracy == 1.0 == perfect.balanced_precision
+    assert perfect.balanced_accuracy_ci[0] < 0.5 and perfect.balanced_precision_ci[0] < 0.5
     none_captured = classification_report(np.zeros(4, bool), np.full(4, 0.1))
     assert np.isnan(none_captured.balanced_precision)
     assert none_captured.balanced_precision_ci == (0.0, 1.0)
