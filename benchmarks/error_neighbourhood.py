@@ -9,7 +9,9 @@ groups of test samples of one motion:
 - ``errors``: ``--n`` samples the classifier gets wrong (``probability >= --threshold`` differs
   from the stored label);
 - ``control``: ``--n`` correctly classified samples, those whose probabilities are nearest the
-  threshold (as close to the decision boundary as a classifier can tell, but learnt).
+  threshold (as close to the decision boundary as a classifier can tell, but learnt);
+
+both among the samples whose stored reason is one of ``--reasons`` when it is given.
 
 Each sample's problem gets ``--neighbours`` perturbed copies (the CoM moved by ``--com-mm`` in
 a random direction, each linear momentum component scaled by ``1 + --momentum-rel * N(0, 1)``,
@@ -32,8 +34,8 @@ is reported beside it. A neighbour the labeler could not decide (``captured`` nu
 counted in ``undecided`` and left out of the agreement. With ``--json`` the last line of
 stdout is::
 
-    {"data", "motion", "predictions", "model", "n", "neighbours", "com_mm", "momentum_rel",
-     "threshold", "seed", "test_rows", "test_errors", "seconds",
+    {"data", "motion", "predictions", "model", "reasons", "n", "neighbours", "com_mm",
+     "momentum_rel", "threshold", "seed", "test_rows", "test_errors", "seconds",
      "groups": {"errors" | "control": {"samples", "probability_distance": {"mean",
                 "median"}, "neighbour_labels", "undecided", "agree_fraction", "isolated",
                 "isolated_fraction", "unanimous", "by_stored_reason":
@@ -100,12 +102,15 @@ def select_groups(
     n: int,
     threshold: float,
     rng: np.random.Generator,
+    eligible: npt.NDArray[np.bool_] | None = None,
 ) -> dict[str, npt.NDArray[np.intp]]:
     """Row indices of the two groups: ``errors``, up to ``n`` misclassified rows drawn at
-    random, and ``control``, the ``n`` correctly classified rows nearest the threshold."""
+    random, and ``control``, the ``n`` correctly classified rows nearest the threshold; only
+    among the ``eligible`` rows when given."""
     predicted = probability >= threshold
-    wrong = np.flatnonzero(predicted != captured)
-    right = np.flatnonzero(predicted == captured)
+    keep = np.ones(len(captured), bool) if eligible is None else np.asarray(eligible, bool)
+    wrong = np.flatnonzero((predicted != captured) & keep)
+    right = np.flatnonzero((predicted == captured) & keep)
     errors = np.sort(rng.choice(wrong, min(n, len(wrong)), replace=False))
     nearest = right[np.argsort(np.abs(probability[right] - threshold), kind="stable")[:n]]
     return {"errors": errors, "control": np.sort(nearest)}
@@ -242,6 +247,7 @@ def neighbourhood(
     seed: int,
     robot: str,
     model: str | None = None,
+    reasons: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Relabel the neighbours of both groups; see the module docstring."""
     if n < 1 or neighbours < 1:
@@ -257,7 +263,17 @@ def neighbourhood(
     captured = np.asarray(predictions.column("captured").to_pylist(), dtype=bool)
     probability = np.asarray(predictions.column("probability").to_numpy(), dtype=float)
     rng = np.random.default_rng(seed)
-    groups = select_groups(captured, probability, n, threshold, rng)
+    eligible = None
+    if reasons:
+        stored_reasons = np.asarray(table.column("reason").to_pylist(), dtype=str)
+        unknown = set(reasons) - set(stored_reasons)
+        if unknown:
+            raise SystemExit(
+                f"--reasons: {sorted(unknown)} never occur in --data; give some of "
+                f"{sorted(set(stored_reasons))}"
+            )
+        eligible = np.isin(stored_reasons, list(reasons))
+    groups = select_groups(captured, probability, n, threshold, rng, eligible)
     labeler = CaptureLabeler(load_robot(robot_config), CaptureSettings())
     start = time.perf_counter()
     report: dict[str, Any] = {}
@@ -265,7 +281,7 @@ def neighbourhood(
         subset = table.take(rows)
         problems: list[CaptureProblem] = problems_from_table(subset)
         stored = [bool(c) for c in subset.column("captured").to_pylist()]
-        reasons = [str(r) for r in subset.column("reason").to_pylist()]
+        sample_reasons = [str(r) for r in subset.column("reason").to_pylist()]
         labels: list[list[tuple[bool | None, str]]] = []
         for i, problem in enumerate(problems):
             results = [
@@ -282,12 +298,13 @@ def neighbourhood(
                 "mean": float(distance.mean()) if len(rows) else None,
                 "median": float(np.median(distance)) if len(rows) else None,
             },
-        } | summarise(stored, reasons, labels)
+        } | summarise(stored, sample_reasons, labels)
     return {
         "data": str(data),
         "motion": motion,
         "predictions": None if predictions_path is None else str(predictions_path),
         "model": model,
+        "reasons": list(reasons),
         "n": n,
         "neighbours": neighbours,
         "com_mm": com_mm,
@@ -314,6 +331,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--com-mm", type=float, default=5.0, help="CoM move [mm]")
     parser.add_argument("--momentum-rel", type=float, default=0.01, help="relative, per axis")
     parser.add_argument("--threshold", type=float, default=0.5)
+    parser.add_argument(
+        "--reasons",
+        default="",
+        help="comma-separated stored reasons to draw both groups from (default: all)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--robot", default="talos")
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
@@ -330,6 +352,7 @@ def main(argv: list[str] | None = None) -> None:
         args.seed,
         args.robot,
         args.model,
+        tuple(r for r in args.reasons.split(",") if r),
     )
     print(json.dumps(report) if args.json else json.dumps(report, indent=1))
 

@@ -85,6 +85,9 @@ def test_error_groups_are_the_errors_and_the_learnt_rows_nearest_the_threshold()
     assert groups["control"].tolist() == [4, 5]  # |p - 0.5| = 0.05, the smallest learnt ones
     few = select(captured, probability, 5, 0.5, np.random.default_rng(0))
     assert few["errors"].tolist() == [1, 2] and len(few["control"]) == 4
+    eligible = np.array([True, False, True, True, False, True])  # e.g. some stored reasons
+    only = select(captured, probability, 5, 0.5, np.random.default_rng(0), eligible)
+    assert only["errors"].tolist() == [2] and only["control"].tolist() == [0, 3, 5]
 
 
 def test_error_neighbourhood_counts_agreement_and_isolated_labels() -> None:
