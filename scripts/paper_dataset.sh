@@ -38,15 +38,17 @@ make -C "$code" venv >/dev/null
 
 py="$code/.venv/bin/python"
 tracking="sqlite:///$root/mlflow.db"
-# Each motion's test set before its training set; zero-step first (its set takes about an
-# hour, a one-step set many), then the foot step (the planner's main option), then the palms.
+# Each motion's test set before its training set. The one-step foot first (the planner's main
+# option; a zero-step model is already shipped), then the palms' test sets, then zero-step
+# (about an hour and a half), then the palms' training sets. A machine that comes back without
+# the data folder (it has happened) costs least in this order.
 steps=(
-  "test zero_step 1000 5000"
   "test one_step_foot 1000 5000"
-  "train zero_step 0 100000"
   "train one_step_foot 0 100000"
   "test one_step_palm_same 1000 5000"
   "test one_step_palm_opposite 1000 5000"
+  "test zero_step 1000 5000"
+  "train zero_step 0 100000"
   "train one_step_palm_same 0 100000"
   "train one_step_palm_opposite 0 100000"
 )
