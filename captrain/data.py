@@ -141,6 +141,7 @@ def read_shards(paths: Sequence[Path], motion: str) -> LabelledData:
         [table.column(n).to_numpy().astype(np.float64) for n in names]
     ).reshape(len(keep), len(names))[keep]
     sample_ids = np.asarray(table.column("sample_id").to_pylist(), dtype=str)[keep]
+    _check_finite(features, names, sample_ids)
     labels = np.asarray(captured[keep], dtype=bool)
     touchdown = table.column("touchdown_s").to_numpy(zero_copy_only=False).astype(np.float64)
     return LabelledData(
@@ -153,6 +154,25 @@ def read_shards(paths: Sequence[Path], motion: str) -> LabelledData:
         examples_sha256=examples_sha256(sample_ids, features, labels, names),
         touchdown_s=touchdown[keep],
         reasons=np.asarray(table.column("reason").to_pylist(), dtype=str)[keep],
+    )
+
+
+def _check_finite(
+    features: npt.NDArray[np.float64], names: Sequence[str], sample_ids: npt.NDArray[np.str_]
+) -> None:
+    """Refuse NaN or infinite features of labelled rows: one would make the normalisation
+    statistics, and so every prediction, NaN without any error (the shard schema forbids
+    nulls, not NaN)."""
+    bad = ~np.isfinite(features)
+    if not bad.any():
+        return
+    column = int(np.flatnonzero(bad.any(axis=0))[0])
+    rows = np.flatnonzero(bad[:, column])
+    examples = ", ".join(str(i) for i in sample_ids[rows[:3]])
+    raise CaptrainError(
+        f"feature column {names[column]!r}: {len(rows)} labelled rows are NaN or infinite "
+        f"(e.g. {examples}); a labelled problem needs finite features: regenerate their shards "
+        "(delete them, rerun cap-generate with the same seed) or drop the rows"
     )
 
 

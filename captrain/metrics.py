@@ -15,7 +15,9 @@ which rises with recall and falls with ``F = 1 - S``, the conservative ``[l_R / 
 l_S), u_R / (u_R + 1 - u_S)]``. ROC AUC is the
 Mann-Whitney statistic (ties count one half); the Brier score is the mean squared error of
 the probability; the expected calibration error (ECE) is
-``sum_b n_b / n * |accuracy_b - confidence_b|`` over equal-width probability bins.
+``sum_b n_b / n * |captured_b - mean_probability_b|`` over equal-width bins of the capture
+probability (``captured_b``: the share of bin ``b``'s samples that were captured; the
+reliability-diagram form for a probability of one class, not the top-label confidence).
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@ run is reproducible from ``settings.seed``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -83,6 +84,24 @@ class TrainSettings:
     reason_targets: bool = True
 
     def __post_init__(self) -> None:
+        _check_positive_ints(
+            hidden=self.hidden,
+            batch_size=(self.batch_size,),
+            max_epochs=(self.max_epochs,),
+            patience=(self.patience,),
+            ensemble=(self.ensemble,),
+        )
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout: {self.dropout} is not in [0, 1); e.g. dropout=0.1")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0.0):
+            raise ValueError(
+                f"learning_rate: {self.learning_rate} is not a positive number; e.g. "
+                "learning_rate=5e-5"
+            )
+        if not 0.0 < self.threshold < 1.0:
+            raise ValueError(
+                f"threshold: {self.threshold} is not a probability in (0, 1); e.g. threshold=0.5"
+            )
         if not 0.0 < self.train_fraction <= 1.0:
             raise ValueError(
                 f"train_fraction: {self.train_fraction} is not in (0, 1]; give the share of "
@@ -92,6 +111,23 @@ class TrainSettings:
             raise ValueError(
                 f"val_fraction: {self.val_fraction} is not in (0, 1); e.g. val_fraction=0.2"
             )
+
+
+def _check_positive_ints(**values: Sequence[int]) -> None:
+    """Raise naming the first field (keyword) whose values are empty or not all >= 1."""
+    for name, ints in values.items():
+        if len(ints) == 0 or any(int(v) < 1 for v in ints):
+            shown = list(ints) if len(ints) != 1 else ints[0]
+            raise ValueError(f"{name}: {shown} is not >= 1; e.g. {name}={_EXAMPLES[name]}")
+
+
+_EXAMPLES = {
+    "hidden": "[256,256,256]",
+    "batch_size": 256,
+    "max_epochs": 200,
+    "patience": 30,
+    "ensemble": 1,
+}
 
 
 @dataclass(frozen=True)
@@ -144,6 +180,13 @@ def train(
     if test_data.feature_names != data.feature_names:
         raise CaptrainError(
             f"test features {test_data.feature_names} differ from {data.feature_names}"
+        )
+    shared = np.intersect1d(data.sample_ids, test_data.sample_ids)
+    if len(shared):
+        raise CaptrainError(
+            f"test_data: {len(shared)} of its {len(test_data)} samples are also in data "
+            f"(e.g. {shared[0]}; a sample_id holds the generation seed): a test set must be "
+            "generated separately, with another seed= than the training data"
         )
     if settings.train_fraction != 1.0:
         data = data.subset(subset_mask(data.sample_ids, settings.train_fraction))

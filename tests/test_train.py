@@ -18,6 +18,7 @@ from pathlib import Path
 
 import mlflow
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
@@ -30,6 +31,8 @@ from omegaconf import OmegaConf
 from ray_fixtures import ray_session
 
 from capgen import shards
+from capgen.capture.problem import CaptureMotion
+from capgen.features import feature_names
 from captrain.data import (
     examples_sha256,
     load_motion,
@@ -319,6 +322,59 @@ def test_read_shards_of_a_running_generation_and_its_learning_curve(
     assert full["accuracy"] > 0.8  # the known linear rule is learnt
 
 
+def test_non_finite_feature_is_refused_naming_the_column(tmp_path: Path) -> None:
+    folder = write_synthetic_dataset(tmp_path, samples=40, shard_size=20, null_fraction=0.0)
+    shard = folder / "part-00001.parquet"
+    table = pq.read_table(shard)
+    name = feature_names(CaptureMotion.ZERO_STEP)[3]
+    column = table.column(name).to_numpy().copy()
+    column[5] = np.nan
+    table = table.set_column(table.schema.get_field_index(name), name, pa.array(column))
+    pq.write_table(table, shard)
+    with pytest.raises(CaptrainError, match=rf"feature column '{name}': 1 labelled rows are NaN"):
+        read_shards(sorted(folder.glob("part-*.parquet")), "zero_step")
+
+
+def test_bad_training_settings_are_refused_naming_the_field(
+    datasets: tuple[Path, Path], tmp_path: Path
+) -> None:
+    for field_value, message in (
+        ({"max_epochs": 0}, r"max_epochs: 0 is not >= 1; e\.g\. max_epochs=200"),
+        ({"hidden": ()}, r"hidden: \[\] is not >= 1"),
+        ({"hidden": (32, 0)}, r"hidden: \[32, 0\] is not >= 1"),
+        ({"batch_size": -1}, r"batch_size: -1 is not >= 1"),
+        ({"patience": 0}, r"patience: 0"),
+        ({"ensemble": 0}, r"ensemble: 0"),
+        ({"dropout": 1.0}, r"dropout: 1\.0 is not in \[0, 1\)"),
+        ({"learning_rate": 0.0}, r"learning_rate: 0\.0 is not a positive number"),
+        ({"threshold": 1.0}, r"threshold: 1\.0 is not a probability"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            TrainSettings(**field_value)  # type: ignore[arg-type]
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    for overrides, message in (
+        ({"num_threads": 0}, r"num_threads: 0 is not >= 1"),
+        ({"accuracy_floor": 90.0}, r"accuracy_floor: 90\.0 is not a fraction in \[0, 1\]"),
+        ({"min_test_rows": -1}, r"min_test_rows: -1 is negative"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            train_cli.run(_cfg(datasets, uri, **overrides))
+    # The 5,000 test rows are the default: a 300-row test set is refused by name.
+    with pytest.raises(
+        CaptrainError, match=r"test_data: zero_step has 2\d\d labelled rows, fewer "
+    ):
+        train_cli.run(_cfg(datasets, uri, min_test_rows=5000))
+    assert not (tmp_path / "mlflow.db").exists()  # refused before any run
+
+
+def test_test_set_sharing_samples_with_the_training_data_is_refused(
+    datasets: tuple[Path, Path],
+) -> None:
+    data = load_motion(datasets[0], "zero_step")
+    with pytest.raises(CaptrainError, match=r"test_data: \d+ of its \d+ samples are also in data"):
+        train(FAST, data, data.subset(np.arange(len(data)) < 50))
+
+
 def test_invalid_shard_is_refused_naming_the_file(tmp_path: Path) -> None:
     folder = write_synthetic_dataset(tmp_path, samples=40, shard_size=20)
     shard = folder / "part-00001.parquet"
@@ -457,6 +513,7 @@ def _cfg(datasets: tuple[Path, Path], uri: str, **overrides: object) -> TrainCon
         patience=8,
         num_threads=1,
         accuracy_floor=0.8,
+        min_test_rows=100,
         mlflow=MlflowConfig(tracking_uri=uri, experiment="captrain"),
     )
     return replace(cfg, **overrides)  # type: ignore[arg-type]
@@ -672,6 +729,7 @@ def test_hydra_multirun_gives_one_clean_run_per_job(
         "hidden=[8]",
         "max_epochs=2",
         "register=false",
+        "min_test_rows=100",
         f"num_threads={max(1, threads - 1)}",
         "seed=0,1",
     ]

@@ -52,6 +52,7 @@ from captrain.registry import (
     registered_name,
     version_tags,
 )
+from captrain.shipped import redact_uri
 from captrain.train import EpochLog, TrainResult, TrainSettings, train
 from workflows.config import CONF_DIR, TrainConfig
 from workflows.generate import (
@@ -101,6 +102,19 @@ def settings_of(cfg: TrainConfig) -> TrainSettings:
     )
 
 
+def check_run_settings(cfg: TrainConfig) -> None:
+    """Refuse the job settings that :class:`TrainSettings` does not hold, naming the field."""
+    if cfg.num_threads < 1:
+        raise ValueError(f"num_threads: {cfg.num_threads} is not >= 1; e.g. num_threads=1")
+    if not 0.0 <= cfg.accuracy_floor <= 1.0:
+        raise ValueError(
+            f"accuracy_floor: {cfg.accuracy_floor} is not a fraction in [0, 1]; e.g. "
+            "accuracy_floor=0.9 (not 90)"
+        )
+    if cfg.min_test_rows < 0:
+        raise ValueError(f"min_test_rows: {cfg.min_test_rows} is negative; e.g. min_test_rows=5000")
+
+
 @contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """``torch.set_num_threads(n)`` for the block, the previous count restored after."""
@@ -116,8 +130,17 @@ def run(cfg: TrainConfig) -> list[MotionOutcome]:
     """Train every motion of ``cfg`` (see the module doc); paths should be absolute."""
     motions = motions_of(cfg.motion)
     settings = settings_of(cfg)
+    check_run_settings(cfg)
     data = {m: load_motion(Path(cfg.data), m) for m in motions}  # validates first
     tests = {m: load_motion(Path(cfg.test_data), m) for m in motions}
+    for motion, test in tests.items():
+        if len(test) < cfg.min_test_rows:
+            raise CaptrainError(
+                f"test_data: {motion} has {len(test)} labelled rows, fewer than "
+                f"min_test_rows={cfg.min_test_rows}; generate a larger separately seeded test "
+                f"set (cap-generate samples=5000 seed=...) or set min_test_rows={len(test)} "
+                "for a small experiment"
+            )
     uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path.cwd())
     experiment_id = ensure_experiment(uri, cfg.mlflow.experiment)
     mlflow.set_tracking_uri(uri)
@@ -290,12 +313,15 @@ def _log_artifacts(result: TrainResult, hashes: Mapping[str, str], motion: str) 
 
 
 def _params(cfg: TrainConfig) -> dict[str, Any]:
+    """The config flattened to MLflow params (``mlflow.tracking_uri`` without credentials)."""
     flat: dict[str, Any] = {}
     for key, value in asdict(cfg).items():
         if isinstance(value, Mapping):
             flat.update({f"{key}.{k}": v for k, v in value.items()})
         else:
             flat[key] = value
+    if flat.get("mlflow.tracking_uri"):
+        flat["mlflow.tracking_uri"] = redact_uri(str(flat["mlflow.tracking_uri"]))
     return {k: "null" if v is None else v for k, v in flat.items()}
 
 
