@@ -762,7 +762,13 @@ def test_end_to_end_on_really_generated_labels(
         settings = GenerationSettings("zero_step", n, seed, talos, shard_size=20)
         generate([settings], tmp_path / name, progress=False)
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    cfg = _cfg((tmp_path / "train", tmp_path / "test"), uri, max_epochs=5, accuracy_floor=0.0)
+    cfg = _cfg(
+        (tmp_path / "train", tmp_path / "test"),
+        uri,
+        max_epochs=5,
+        accuracy_floor=0.0,
+        min_test_rows=0,
+    )
     (outcome,) = train_cli.run(cfg)
     test = load_motion(tmp_path / "test", "zero_step")
     assert outcome.result.test.n == len(test) == 40 - test.dropped_null
