@@ -132,7 +132,12 @@ _EXAMPLES = {
 
 @dataclass(frozen=True)
 class EpochLog:
-    """Losses (mean binary cross-entropy) and accuracies of one member after one epoch."""
+    """Losses (mean binary cross-entropy) and accuracies of one member after one epoch.
+
+    The accuracies are those of the raw capture logit at 0 (probability 0.5 before
+    temperature scaling), whatever ``threshold`` is: they follow training, while the test
+    metrics use the calibrated probability at ``threshold``.
+    """
 
     member: int
     epoch: int
