@@ -30,8 +30,8 @@ reason_targets: true      # also learn the labeler's reason (captured / which ch
 num_threads: 1            # [-] torch.set_num_threads for the job (restored after)
 register: true            # register capturability-<motion>, apply the champion rule
 accuracy_floor: 0.9       # [-] test accuracy needed to become champion
-min_test_rows: 5000       # [-] labelled test rows needed per motion (5,000: accuracy known to
-                          # about half a point; lower it for a small experiment)
+min_test_samples: 5000    # [-] test samples needed per motion (5,000: accuracy known to about
+                          # half a point; lower it for a small experiment)
 
 mlflow:
   tracking_uri: null      # null: sqlite:///<cwd>/mlruns/mlflow.db; or http://server:5000

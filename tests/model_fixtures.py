@@ -25,7 +25,7 @@ def train_small_champion(root: Path, seed: int) -> tuple[str, train_cli.MotionOu
         batch_size=64,
         max_epochs=15,
         accuracy_floor=0.0,
-        min_test_rows=50,
+        min_test_samples=50,
         mlflow=MlflowConfig(tracking_uri=uri, experiment="captrain"),
     )
     (outcome,) = train_cli.run(cfg)

@@ -355,15 +355,13 @@ def test_bad_training_settings_are_refused_naming_the_field(
     for overrides, message in (
         ({"num_threads": 0}, r"num_threads: 0 is not >= 1"),
         ({"accuracy_floor": 90.0}, r"accuracy_floor: 90\.0 is not a fraction in \[0, 1\]"),
-        ({"min_test_rows": -1}, r"min_test_rows: -1 is negative"),
+        ({"min_test_samples": -1}, r"min_test_samples: -1 is negative"),
     ):
         with pytest.raises(ValueError, match=message):
             train_cli.run(_cfg(datasets, uri, **overrides))
     # The 5,000 test rows are the default: a 300-row test set is refused by name.
-    with pytest.raises(
-        CaptrainError, match=r"test_data: zero_step has 2\d\d labelled rows, fewer "
-    ):
-        train_cli.run(_cfg(datasets, uri, min_test_rows=5000))
+    with pytest.raises(CaptrainError, match=r"test_data: zero_step has 300 samples, fewer "):
+        train_cli.run(_cfg(datasets, uri, min_test_samples=5000))
     assert not (tmp_path / "mlflow.db").exists()  # refused before any run
 
 
@@ -513,7 +511,7 @@ def _cfg(datasets: tuple[Path, Path], uri: str, **overrides: object) -> TrainCon
         patience=8,
         num_threads=1,
         accuracy_floor=0.8,
-        min_test_rows=100,
+        min_test_samples=100,
         mlflow=MlflowConfig(tracking_uri=uri, experiment="captrain"),
     )
     return replace(cfg, **overrides)  # type: ignore[arg-type]
@@ -729,7 +727,7 @@ def test_hydra_multirun_gives_one_clean_run_per_job(
         "hidden=[8]",
         "max_epochs=2",
         "register=false",
-        "min_test_rows=100",
+        "min_test_samples=100",
         f"num_threads={max(1, threads - 1)}",
         "seed=0,1",
     ]
@@ -767,7 +765,7 @@ def test_end_to_end_on_really_generated_labels(
         uri,
         max_epochs=5,
         accuracy_floor=0.0,
-        min_test_rows=0,
+        min_test_samples=0,
     )
     (outcome,) = train_cli.run(cfg)
     test = load_motion(tmp_path / "test", "zero_step")

@@ -221,8 +221,9 @@ class TrainConfig:
         register: Register the model as ``capturability-<motion>`` and apply the champion
             rule.
         accuracy_floor: Test accuracy a version needs to become champion [-].
-        min_test_rows: Labelled test rows a motion needs at least (the issue's 5,000 give
-            the accuracy to about half a point; set it lower for a small experiment) [-].
+        min_test_samples: Test samples a motion needs at least, unlabelled ones included (the
+            issue's 5,000 give the accuracy to about half a point; set it lower for a small
+            experiment) [-].
         mlflow: MLflow settings (experiment ``captrain``).
     """
 
@@ -246,7 +247,7 @@ class TrainConfig:
     num_threads: int = 1
     register: bool = True
     accuracy_floor: float = 0.9
-    min_test_rows: int = 5000
+    min_test_samples: int = 5000
     mlflow: MlflowConfig = field(default_factory=lambda: MlflowConfig(experiment="captrain"))
 
 

@@ -111,8 +111,10 @@ def check_run_settings(cfg: TrainConfig) -> None:
             f"accuracy_floor: {cfg.accuracy_floor} is not a fraction in [0, 1]; e.g. "
             "accuracy_floor=0.9 (not 90)"
         )
-    if cfg.min_test_rows < 0:
-        raise ValueError(f"min_test_rows: {cfg.min_test_rows} is negative; e.g. min_test_rows=5000")
+    if cfg.min_test_samples < 0:
+        raise ValueError(
+            f"min_test_samples: {cfg.min_test_samples} is negative; e.g. min_test_samples=5000"
+        )
 
 
 @contextmanager
@@ -134,12 +136,13 @@ def run(cfg: TrainConfig) -> list[MotionOutcome]:
     data = {m: load_motion(Path(cfg.data), m) for m in motions}  # validates first
     tests = {m: load_motion(Path(cfg.test_data), m) for m in motions}
     for motion, test in tests.items():
-        if len(test) < cfg.min_test_rows:
+        samples = len(test) + test.dropped_null
+        if samples < cfg.min_test_samples:
             raise CaptrainError(
-                f"test_data: {motion} has {len(test)} labelled rows, fewer than "
-                f"min_test_rows={cfg.min_test_rows}; generate a larger separately seeded test "
-                f"set (cap-generate samples=5000 seed=...) or set min_test_rows={len(test)} "
-                "for a small experiment"
+                f"test_data: {motion} has {samples} samples, fewer than "
+                f"min_test_samples={cfg.min_test_samples}; generate a larger separately seeded "
+                f"test set (cap-generate samples=5000 seed=...) or set "
+                f"min_test_samples={samples} for a small experiment"
             )
     uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path.cwd())
     experiment_id = ensure_experiment(uri, cfg.mlflow.experiment)
