@@ -56,12 +56,24 @@ class DemoConfig:
     """Configuration of ``python -m workflows.demo``.
 
     Attributes:
-        out_dir: Folder of the demo plot.
+        out_dir: Folder of the demo's plot, data (``data/{train,test}``) and MLflow store
+            (``mlflow.db``).
         robot: Robot config: a mapping (Hydra group ``robot``), a name or a YAML path.
+        pipeline: After labelling the built-in problems, run the pipeline in miniature:
+            generate zero-step data on Ray, train and register a classifier, predict.
+        train_samples: Zero-step training samples the pipeline generates [-].
+        test_samples: Separately seeded zero-step test samples [-].
+        seed: Seed of the training data (the test data uses ``seed + 1000``) [-].
+        num_cpus: CPUs of the in-process Ray (``null``: all of this machine's) [-].
     """
 
     out_dir: str = "demo_output"
     robot: Any = "talos"
+    pipeline: bool = True
+    train_samples: int = 600
+    test_samples: int = 300
+    seed: int = 0
+    num_cpus: int | None = None
 
 
 def robot_config_of(robot: Any) -> RobotConfig:

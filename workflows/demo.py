@@ -1,10 +1,21 @@
-"""Demo: label a few built-in capture problems, print a table and save one plot.
+"""Demo (``make demo``): the labeler on built-in problems, then the pipeline in miniature.
 
-    python -m workflows.demo [out_dir=demo_output] [robot=g1]
+    python -m workflows.demo [out_dir=demo_output] [robot=g1] [pipeline=false]
+    python -m workflows.demo train_samples=2000 test_samples=500
 
-A stand-in for the end-to-end demo until the data-generation, training and planning stages
-exist. Pushes are given as CoM velocities [m/s] and scaled by the robot's mass; the CoM starts
-above the stance sole, slightly below its height in the reference posture.
+1. Label a few built-in capture problems with the kino-dynamic labeler, print a table and
+   save one plot. Pushes are given as CoM velocities [m/s] and scaled by the robot's mass; the
+   CoM starts above the stance sole, slightly below its height in the reference posture.
+2. ``cap-generate``: zero-step training and separately seeded test data on an in-process Ray
+   (``out_dir/data/{train,test}``, resumable: a rerun labels only missing shards).
+3. ``cap-train``: a small classifier (2 x 64, Adam 3e-3: a few hundred samples, not the
+   paper's 10^5) tracked in ``out_dir/mlflow.db`` and registered as
+   ``capturability-zero_step`` with the champion rule.
+4. Predictions for the built-in zero-step problems by the registered champion and by the
+   shipped paper-scale model (``models/zero_step``), beside the labeler's labels.
+
+Everything the demo writes is under ``out_dir``; ``mlflow ui --backend-store-uri
+sqlite:///<out_dir>/mlflow.db`` shows its runs. The planner stage is not built yet.
 """
 
 from __future__ import annotations
@@ -16,13 +27,28 @@ from typing import IO, Any
 
 import hydra
 import numpy as np
+import ray
 from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
 
 from capgen.capture.labeler import CaptureLabeler, CaptureResult, CaptureSettings
+from capgen.capture.problem import CaptureProblem
+from capgen.features import problem_features
 from capgen.plotting import plot_capture
 from capgen.robot import RobotModel, load_robot
-from workflows.config import CONF_DIR, DemoConfig, robot_config_of
+from captrain.errors import CaptrainError
+from captrain.inference import SHIPPED_DIR, CapturabilityModel
+from workflows import generate as generate_cli
+from workflows import train as train_cli
+from workflows.config import (
+    CONF_DIR,
+    DemoConfig,
+    GenerateConfig,
+    MlflowConfig,
+    RayConfig,
+    TrainConfig,
+    robot_config_of,
+)
 
 #: CoM height of the demo problems below the reference posture's [m] (knees keep some bend).
 COM_DROP = 0.015
@@ -92,11 +118,15 @@ def demo_cases(robot: RobotModel) -> list[DemoCase]:
 
 def run(cfg: DemoConfig, stream: IO[str] | None = None) -> list[CaptureResult]:
     """Label the demo cases, print a table to ``stream`` (default stdout), plot the first
-    captured one-step case into ``cfg.out_dir``; returns the results in case order."""
+    captured one-step case into ``cfg.out_dir``, then (``cfg.pipeline``) run the pipeline of
+    the module doc; returns the labeler's results in case order. ``cfg.out_dir`` should be
+    absolute (:func:`main` makes it so)."""
     stream = stream or sys.stdout
+    _check(cfg)
     robot = load_robot(robot_config_of(cfg.robot))
     labeler = CaptureLabeler(robot, CaptureSettings())
     cases = demo_cases(robot)
+    print("1/4 the labeler on built-in problems", file=stream)
     results = [labeler.label(c.problem, keep_trajectories=True) for c in cases]
     print(_table(cases, results), file=stream)
     index = _plotted_case(cases, results)
@@ -106,7 +136,128 @@ def run(cfg: DemoConfig, stream: IO[str] | None = None) -> list[CaptureResult]:
         Path(cfg.out_dir) / f"demo_{_slug(cases[index].name)}.png",
     )
     print(f"plot of '{cases[index].name}': {path}", file=stream)
+    if cfg.pipeline:
+        run_pipeline(cfg, cases, results, stream)
     return results
+
+
+def _check(cfg: DemoConfig) -> None:
+    """Refuse sample counts the pipeline cannot train on, naming the field."""
+    for name, value, least in (
+        ("train_samples", cfg.train_samples, 50),
+        ("test_samples", cfg.test_samples, 20),
+    ):
+        if value < least:
+            raise ValueError(
+                f"{name}: {value} is too few to train and test on; e.g. {name}={least * 10}"
+            )
+
+
+#: Small-data training of the demo (the paper's 5e-5 and 3 x 256 need 10^5 samples).
+DEMO_TRAINING = {"hidden": [64, 64], "learning_rate": 3e-3, "max_epochs": 200, "patience": 30}
+
+
+def run_pipeline(
+    cfg: DemoConfig, cases: list[DemoCase], results: list[CaptureResult], stream: IO[str]
+) -> train_cli.MotionOutcome:
+    """Steps 2-4 of the module doc under ``cfg.out_dir``; returns the training outcome."""
+    started_ray = generate_cli.connect_ray(RayConfig(num_cpus=cfg.num_cpus))  # once, for both
+    try:
+        return _pipeline(cfg, cases, results, stream)
+    finally:
+        if started_ray:
+            ray.shutdown()
+
+
+def _pipeline(
+    cfg: DemoConfig, cases: list[DemoCase], results: list[CaptureResult], stream: IO[str]
+) -> train_cli.MotionOutcome:
+    out = Path(cfg.out_dir)
+    uri = f"sqlite:///{out / 'mlflow.db'}"
+    print(f"2/4 cap-generate: zero-step data on Ray into {out / 'data'}", file=stream)
+    for split, samples, seed in (
+        ("train", cfg.train_samples, cfg.seed),
+        ("test", cfg.test_samples, cfg.seed + 1000),
+    ):
+        summary = generate_cli.run(
+            GenerateConfig(
+                motion="zero_step",
+                samples=samples,
+                seed=seed,
+                shard_size=100,
+                out=str(out / "data" / split),
+                robot=cfg.robot,
+                ray=RayConfig(num_cpus=cfg.num_cpus),
+                mlflow=MlflowConfig(tracking_uri=uri, experiment="capgen"),
+            )
+        )
+        (motion,) = summary.motions
+        print(
+            f"  {split}: {motion.rows} samples, {motion.captured_fraction:.1%} captured, "
+            f"{len(motion.computed)} shards labelled, {len(motion.skipped)} kept from a "
+            f"previous run, {summary.seconds:.0f} s",
+            file=stream,
+        )
+    print("3/4 cap-train: a small zero-step classifier, tracked and registered", file=stream)
+    (outcome,) = train_cli.run(
+        TrainConfig(
+            motion="zero_step",
+            data=str(out / "data" / "train"),
+            test_data=str(out / "data" / "test"),
+            accuracy_floor=0.0,
+            min_test_samples=0,
+            mlflow=MlflowConfig(tracking_uri=uri, experiment="captrain"),
+            **DEMO_TRAINING,  # type: ignore[arg-type]
+        )
+    )
+    test = outcome.result.test
+    lo, hi = test.accuracy_ci
+    print(
+        f"  test accuracy {test.accuracy:.1%} [{lo:.1%}, {hi:.1%}] on {test.n} samples, "
+        f"ROC AUC {test.roc_auc:.3f}; capturability-zero_step v{outcome.model.version}",
+        file=stream,
+    )
+    if outcome.promotion is not None:
+        verdict = "champion" if outcome.promotion.promoted else "not promoted"
+        print(f"  {verdict}: {outcome.promotion.reason}", file=stream)
+    print(
+        "4/4 capture probabilities for the built-in zero-step problems (the shipped model was "
+        "trained on 100,000 samples)",
+        file=stream,
+    )
+    robot = robot_config_of(cfg.robot).name
+    print(_prediction_table(cases, results, uri, shipped_too=robot == "talos"), file=stream)
+    print(f"runs: mlflow ui --backend-store-uri {uri}", file=stream)
+    return outcome
+
+
+def _prediction_table(
+    cases: list[DemoCase], results: list[CaptureResult], uri: str, shipped_too: bool
+) -> str:
+    """The labeler's label beside the capture probability of the demo's champion and of the
+    shipped Talos model (``-`` for another robot or when there is no shipped folder)."""
+    zero = [i for i, c in enumerate(cases) if c.problem["motion"] == "zero_step"]
+    features = problem_features([CaptureProblem.from_dict(cases[i].problem) for i in zero])
+    champion = CapturabilityModel.load(
+        "models:/capturability-zero_step@champion", tracking_uri=uri, fallback=False
+    )
+    shipped: CapturabilityModel | None = None
+    if shipped_too:
+        try:
+            shipped = CapturabilityModel.load(SHIPPED_DIR / "zero_step")
+        except CaptrainError:
+            shipped = None
+    p_champion = champion.predict_proba(features)
+    p_shipped = shipped.predict_proba(features) if shipped is not None else None
+    header = f"{'case':<30} {'labeler':<9} {'demo champion':>14} {'shipped model':>14}"
+    rows = [header, "-" * len(header)]
+    for k, i in enumerate(zero):
+        shipped_text = "-" if p_shipped is None else f"{p_shipped[k]:.3f}"
+        rows.append(
+            f"{cases[i].name:<30} {results[i].captured!s:<9} {p_champion[k]:>14.3f} "
+            f"{shipped_text:>14}"
+        )
+    return "\n".join(rows)
 
 
 def _table(cases: list[DemoCase], results: list[CaptureResult]) -> str:
