@@ -18,16 +18,20 @@ workers run with one BLAS/OpenMP thread so that floating point sums are the same
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import importlib
 import importlib.metadata
 import json
+import os
+import socket
 import subprocess
 import sys
 import time
 import warnings
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -301,6 +305,8 @@ def _label_one(labeler: CaptureLabeler, problem: CaptureProblem) -> CaptureResul
     t0 = time.perf_counter()
     try:
         return labeler.label_safely(problem)
+    except MemoryError:
+        raise  # the machine's state, not the sample's: fail the shard (a rerun redoes it)
     except Exception as e:  # a bug on one sample is data about that sample
         return CaptureResult(None, f"error:{type(e).__name__}", solve_ms=_ms(t0))
 
@@ -482,6 +488,46 @@ class _MotionPlan:
     skipped: list[int] = field(default_factory=list)
 
 
+#: File in a motion folder that its writing driver holds locked (``flock``), never removed.
+LOCK_NAME = ".capgen.lock"
+
+
+@contextmanager
+def folder_locks(out_dir: Path | str, motions: Sequence[str]) -> Iterator[None]:
+    """Hold an exclusive lock on each ``out_dir/<motion>/`` for the block.
+
+    Two drivers on one folder would delete each other's temporary files (a resume cleans
+    them at start), label every shard twice and overwrite each other's manifests; the second
+    one (or a ``cap-validate repair=true`` while a generation runs) is refused instead, naming
+    the holder. The lock is the folder's :data:`LOCK_NAME` file under ``flock``, released
+    when the driver's process ends however it ends, so a killed driver never leaves a stale
+    lock. On a cluster file system ``flock`` is only as good as the file system's support.
+
+    Raises:
+        GenerationError: Another process holds a folder's lock.
+    """
+    with ExitStack() as stack:
+        for motion in motions:
+            folder = Path(out_dir) / motion
+            folder.mkdir(parents=True, exist_ok=True)
+            fd = os.open(folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+            stack.callback(os.close, fd)  # closing releases the lock
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 256, 0).decode(errors="replace").strip() or "unknown"
+                raise GenerationError(
+                    f"out: {folder} is being written by another generation ({holder}); wait "
+                    "for it to end, or choose another out"
+                ) from None
+            since = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+            os.ftruncate(fd, 0)
+            os.pwrite(
+                fd, f"pid {os.getpid()} on {socket.gethostname()} since {since}\n".encode(), 0
+            )
+        yield
+
+
 def generate(
     settings: Sequence[GenerationSettings],
     out_dir: Path | str,
@@ -492,6 +538,7 @@ def generate(
     progress: bool = True,
     manifest_extra: Mapping[str, Any] | None = None,
     manifest_every_s: float = 10.0,
+    lock: bool = True,
 ) -> GenerationSummary:
     """Generate (or finish) the datasets ``out_dir/<motion>/`` of ``settings`` on Ray.
 
@@ -509,21 +556,49 @@ def generate(
         manifest_every_s: While shards finish, a motion's manifest is rewritten at most this
             often (the first finished shard always writes it), so that a running or killed
             generation's manifest lists what is done; 0 rewrites it after every shard.
+        lock: Hold :func:`folder_locks` on the motion folders for the run; ``False`` when
+            the caller already holds them.
 
     Raises:
-        GenerationError: ``out_dir/<motion>`` holds a dataset of another config.
+        GenerationError: ``out_dir/<motion>`` holds a dataset of another config, or another
+            process is writing it.
     """
     if not ray.is_initialized():
         raise GenerationError("generate: Ray is not initialised; call ray.init(...) first")
     motions = [s.motion for s in settings]
     if len(set(motions)) != len(motions):
         raise GenerationError(f"settings: each motion at most once, got {motions}")
-    sampler = sampler or default_sampler()
-    featuriser = featuriser or default_featuriser()
+    if max_in_flight is not None and max_in_flight < 1:
+        raise GenerationError(
+            f"max_in_flight: {max_in_flight} is not >= 1; e.g. max_in_flight=4, or null for "
+            "twice the cluster's CPUs"
+        )
+    with folder_locks(out_dir, motions) if lock else ExitStack():
+        return _generate(
+            settings,
+            Path(out_dir),
+            sampler or default_sampler(),
+            featuriser or default_featuriser(),
+            max_in_flight,
+            progress,
+            dict(manifest_extra or {}),
+            manifest_every_s,
+        )
+
+
+def _generate(
+    settings: Sequence[GenerationSettings],
+    out: Path,
+    sampler: Sampler,
+    featuriser: Featuriser,
+    max_in_flight: int | None,
+    progress: bool,
+    extra: dict[str, Any],
+    manifest_every_s: float,
+) -> GenerationSummary:
+    """:func:`generate` once its arguments are checked and its folders locked."""
     t0 = time.perf_counter()
     code = code_version()
-    out = Path(out_dir)
-    extra = dict(manifest_extra or {})
     plans = [_prepare(s, out, sampler, featuriser, code, extra) for s in settings]
 
     def write_manifest(plan: _MotionPlan) -> None:

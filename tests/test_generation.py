@@ -46,7 +46,7 @@ from capgen.robot import RobotModel, load_robot_config
 from capgen.shards import MANIFEST_NAME, read_manifest, validate_dataset
 from workflows import generate as generate_cli
 from workflows import validate as validate_cli
-from workflows.config import CONF_DIR, GenerateConfig, MlflowConfig, ValidateConfig
+from workflows.config import CONF_DIR, GenerateConfig, MlflowConfig, RayConfig, ValidateConfig
 
 __all__ = ["mlflow_server", "ray_session"]  # fixtures, re-exported for pytest
 
@@ -422,6 +422,70 @@ def test_cli_run_tracks_in_a_local_store_and_resumes(ray_session: str, tmp_path:
     assert first.motions[0].config_hash == again.motions[0].config_hash
     with pytest.raises(GenerationError, match="holds a dataset of config"):
         generate_cli.run(replace(cfg, seed=5), sampler=standin_sampler())
+
+
+_HOLD_LOCK = """
+import sys, time
+from capgen.generation import folder_locks
+with folder_locks(sys.argv[1], ["zero_step"]):
+    print("locked", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_a_folder_being_written_is_refused_to_a_second_driver(
+    ray_session: str, tmp_path: Path
+) -> None:
+    """Another process holds the folder (a live driver): generate and cap-generate are
+    refused naming the holder, before any shard or manifest; once it ends, the folder is free."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    cfg = _cli_config(tmp_path / "data", uri)
+    env = os.environ | {"PYTHONPATH": os.pathsep.join(sys.path)}
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_LOCK, str(tmp_path / "data")],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+        message = rf"out: .*zero_step is being written by another generation \(pid {holder.pid} on "
+        with pytest.raises(GenerationError, match=message):
+            generate([_settings()], tmp_path / "data", sampler=standin_sampler(), progress=False)
+        with pytest.raises(GenerationError, match=message):
+            generate_cli.run(cfg, sampler=standin_sampler())
+        assert not list((tmp_path / "data" / "zero_step").glob("part-*"))
+        assert not (tmp_path / "data" / "zero_step" / MANIFEST_NAME).exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    # The holder is gone (killed, as a driver with its machine): its lock went with it.
+    summary = generate_cli.run(cfg, sampler=standin_sampler())
+    assert summary.motions[0].rows == 12 and validate_dataset(tmp_path / "data") == []
+
+
+def test_bad_labeler_and_ray_settings_are_refused_naming_the_field(tmp_path: Path) -> None:
+    """Values that would label a whole data set "error", or fail late in a worker, stop the
+    driver before any work."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    cfg = _cli_config(tmp_path / "data", uri)
+    for overrides, message in (
+        ({"dt": 0.07}, r"zero_step_horizon: 1\.5 s is not a positive multiple of dt = 0\.07 s"),
+        ({"dt": 0.0}, r"dt: 0\.0 is not a positive number of seconds"),
+        ({"qp_backend": "osqp"}, r"qp_backend: 'osqp' is not one of \('piqp', 'proxsuite'\)"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            generate_cli.run(replace(cfg, **overrides), sampler=standin_sampler())  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"touchdown_times: 0\.25 s is not a positive multiple"):
+        CaptureSettings(touchdown_times=(0.2, 0.25))
+    with pytest.raises(ValueError, match=r"ray\.num_cpus: 0 is not >= 1"):
+        generate_cli.connect_ray(RayConfig(num_cpus=0))
+    assert not (tmp_path / "data").exists()
+
+
+def test_max_in_flight_below_one_is_refused(ray_session: str, tmp_path: Path) -> None:
+    with pytest.raises(GenerationError, match=r"max_in_flight: 0 is not >= 1"):
+        generate([_settings()], tmp_path, sampler=standin_sampler(), max_in_flight=0)
 
 
 @pytest.mark.slow

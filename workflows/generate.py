@@ -41,6 +41,7 @@ from capgen.generation import (
     GenerationSummary,
     MotionSummary,
     Sampler,
+    folder_locks,
     generate,
 )
 from capgen.kinodynamics.optimizer import KinoDynamicSettings
@@ -110,6 +111,10 @@ def ensure_experiment(tracking_uri: str, name: str) -> str:
 def connect_ray(cfg: RayConfig) -> bool:
     """Start or join Ray as configured; ``True`` when this call started it (then the caller
     shuts it down). An already initialised Ray (a test session, a notebook) is reused."""
+    if cfg.num_cpus is not None and cfg.num_cpus < 1:
+        raise ValueError(
+            f"ray.num_cpus: {cfg.num_cpus} is not >= 1; e.g. ray.num_cpus=2, or null for all"
+        )
     if ray.is_initialized():
         return False
     env = {"env_vars": dict(WORKER_ENV)}
@@ -136,8 +141,24 @@ def run(
     uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path.cwd())
     experiment_id = ensure_experiment(uri, cfg.mlflow.experiment)
     mlflow.set_tracking_uri(uri)
-    started_ray = connect_ray(cfg.ray)
     run_name = cfg.mlflow.run_name or f"generate-{cfg.motion}-{cfg.seed}"
+    # The folders are locked first: a second driver on them is refused before it starts Ray,
+    # opens a run or ends the live driver's run as stale.
+    with folder_locks(cfg.out, [s.motion for s in settings]):
+        return _run_locked(cfg, settings, uri, experiment_id, run_name, sampler, featuriser)
+
+
+def _run_locked(
+    cfg: GenerateConfig,
+    settings: list[GenerationSettings],
+    uri: str,
+    experiment_id: str,
+    run_name: str,
+    sampler: Sampler | None,
+    featuriser: Featuriser | None,
+) -> GenerationSummary:
+    """:func:`run` once the folders are locked: Ray, the MLflow run, the generation."""
+    started_ray = connect_ray(cfg.ray)
     try:
         with mlflow.start_run(experiment_id=experiment_id, run_name=run_name) as run:
             mlflow.log_params(_params(cfg))
@@ -152,6 +173,7 @@ def run(
                 max_in_flight=cfg.max_in_flight,
                 progress=cfg.progress,
                 manifest_extra={"generate_config": _plain_config(cfg)},
+                lock=False,
             )
             _log_summary(summary)
     finally:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -59,6 +60,25 @@ class CaptureSettings:
     post_touchdown_horizon: float = 1.0
     touchdown_times: tuple[float, ...] = (0.2, 0.4, 0.6)
     optimizer: KinoDynamicSettings = field(default_factory=KinoDynamicSettings)
+
+    def __post_init__(self) -> None:
+        # Checked here, once, rather than by every problem's contact schedule: a bad value
+        # would otherwise label a whole data set "error" (every sample the same exception).
+        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0.0):
+            raise ValueError(f"dt: {self.dt!r} is not a positive number of seconds; e.g. dt=0.1")
+        if not self.touchdown_times:
+            raise ValueError("touchdown_times: empty; e.g. touchdown_times=[0.2,0.4,0.6]")
+        for name, value in (
+            ("zero_step_horizon", self.zero_step_horizon),
+            ("post_touchdown_horizon", self.post_touchdown_horizon),
+            *(("touchdown_times", t) for t in self.touchdown_times),
+        ):
+            steps = value / self.dt
+            if not (math.isfinite(steps) and steps >= 1 and abs(steps - round(steps)) <= 1e-6):
+                raise ValueError(
+                    f"{name}: {value} s is not a positive multiple of dt = {self.dt} s (contacts "
+                    "change on knots); choose dt dividing every horizon and touch-down time"
+                )
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,12 @@ from capgen.kinodynamics.centroidal_problem import (
     CentroidalSettings,
     TorqueRows,
 )
-from capgen.kinodynamics.centroidal_qp import CentroidalSolution, QPWorkspace, solve_centroidal
+from capgen.kinodynamics.centroidal_qp import (
+    QP_BACKENDS,
+    CentroidalSolution,
+    QPWorkspace,
+    solve_centroidal,
+)
 from capgen.kinodynamics.centroidal_state import CentroidalState, CentroidalTrajectory
 from capgen.kinodynamics.contacts import ContactPhase, ContactSchedule
 from capgen.kinodynamics.inverse_dynamics import TorqueMap, joint_torques, torque_maps
@@ -123,6 +128,13 @@ class KinoDynamicSettings:
     check_torques: bool = True
     tol_base_wrench: float = 0.1
     torque_constraints: bool = True
+
+    def __post_init__(self) -> None:
+        if self.qp_backend not in QP_BACKENDS:
+            raise ValueError(
+                f"qp_backend: {self.qp_backend!r} is not one of {QP_BACKENDS}; e.g. qp_backend=piqp"
+            )
+
     torque_row_threshold: float = 0.8
     torque_row_margin: float = 0.95
     torque_slack: float = 1.1
