@@ -519,6 +519,12 @@ def test_validate_names_the_bad_shard_and_repair_regenerates_only_it(
     assert done.returncode == 1
     assert f"BAD {bad}: unreadable" in done.stdout
 
+    # Another config (here the default sampler, not the stand-in the data was made with):
+    # refused before anything is deleted.
+    with pytest.raises(GenerationError, match=r"cannot repair .*zero_step: its config hashes"):
+        validate_cli.run(ValidateConfig(out=str(out), repair=True, progress=False))
+    assert bad.stat().st_size == 200
+
     log_path = tmp_path / "validate.log"
     with log_path.open("w") as log:
         left = validate_cli.run(

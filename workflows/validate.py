@@ -6,8 +6,10 @@
 Checks (:func:`capgen.shards.validate_dataset`): each shard opens, has the manifest's
 columns, config hash and schema version, holds exactly its ``sample_id``s (so its row count
 matches the manifest) and the manifest's SHA-256; no shard is missing or extra; no
-``sample_id`` appears twice. A repair deletes the bad shard files and reruns the generation
-of the manifest's config, which keeps every valid shard (see :func:`capgen.generation.generate`).
+``sample_id`` appears twice. A repair first checks every bad folder (named after its motion,
+its manifest's config hashing as recorded with this code), then, holding the folders' locks,
+deletes the bad shard files and reruns each folder's generation with its own manifest's
+config, which keeps every valid shard (see :func:`capgen.generation.generate`).
 """
 
 from __future__ import annotations
@@ -28,6 +30,10 @@ from capgen.generation import (
     GenerationSettings,
     GenerationSummary,
     Sampler,
+    config_hash,
+    default_featuriser,
+    default_sampler,
+    folder_locks,
     generate,
 )
 from capgen.shards import (
@@ -71,9 +77,14 @@ def repair(
 ) -> GenerationSummary:
     """Regenerate exactly the shards named by ``problems`` (Ray must be initialised).
 
+    Each motion folder is regenerated with its own manifest's config, under the folders'
+    locks (:func:`capgen.generation.folder_locks`: refused while a generation writes them).
+
     Raises:
-        GenerationError: a manifest is unreadable, or the config it records no longer hashes
-            to its config hash (the code's labeler settings changed: generate anew instead).
+        GenerationError: a manifest is unreadable or of another motion than its folder, the
+            config it records no longer hashes to its config hash (the code's labeler
+            settings changed: generate anew instead; nothing is deleted), or a generation is
+            writing the folder.
     """
     by_folder: dict[Path, list[Path]] = {}
     for problem in problems:
@@ -92,18 +103,50 @@ def repair(
     roots = {folder.parent for folder in folders}
     if len(roots) != 1:
         raise GenerationError(f"repair: bad shards under several dataset folders {sorted(roots)}")
-    settings = [settings_from_manifest(read_manifest(folder)) for folder in folders]
-    extra = read_manifest(folders[0]).get("generate_config")
-    for files in by_folder.values():
-        for path in files:
-            path.unlink(missing_ok=True)
-    return generate(
-        settings,
-        roots.pop(),
-        sampler=sampler,
-        featuriser=featuriser,
-        progress=progress,
-        manifest_extra={"generate_config": extra},
+    root = roots.pop()
+    sampler = sampler or default_sampler()
+    featuriser = featuriser or default_featuriser()
+    # Every folder is checked before any file is deleted: its name is its motion and its
+    # manifest's config still hashes as recorded (else the repair would relabel nothing
+    # and the valid shards of a sha mismatch would be gone).
+    plans = []
+    for folder in folders:
+        manifest = read_manifest(folder)
+        if folder.name != manifest.get("motion"):
+            raise GenerationError(
+                f"cannot repair {folder}: its manifest is of motion '{manifest.get('motion')}'; "
+                "a motion folder must be named after its motion"
+            )
+        settings = settings_from_manifest(manifest)
+        digest = config_hash(settings, sampler, featuriser)
+        if digest != manifest.get("config_hash"):
+            raise GenerationError(
+                f"cannot repair {folder}: its config hashes to {digest} with this code, the "
+                f"manifest records {manifest.get('config_hash')} (the labeler's settings or "
+                "code changed); generate the dataset anew into another out"
+            )
+        plans.append((folder, settings, manifest.get("generate_config")))
+    summaries = []
+    with folder_locks(root, [folder.name for folder in folders]):
+        for folder, settings, extra in plans:  # each folder with its own config
+            for path in by_folder[folder]:
+                path.unlink(missing_ok=True)
+            summaries.append(
+                generate(
+                    [settings],
+                    root,
+                    sampler=sampler,
+                    featuriser=featuriser,
+                    progress=progress,
+                    manifest_extra={"generate_config": extra},
+                    lock=False,
+                )
+            )
+    return GenerationSummary(
+        tuple(m for s in summaries for m in s.motions),
+        summaries[-1].code_version,
+        sum(s.seconds for s in summaries),
+        sum(s.computed_samples for s in summaries),
     )
 
 
