@@ -666,17 +666,39 @@ def _previous_manifest(motion_dir: Path, digest: str) -> dict[int, Mapping[str, 
     """Shard entries of an existing manifest of the same config; a different config is an
     error (a folder holds one dataset)."""
     if not (motion_dir / shards.MANIFEST_NAME).is_file():
+        _refuse_foreign_shards(motion_dir, digest)
         return {}
     try:
         manifest = shards.read_manifest(motion_dir)
     except shards.ShardError:
-        return {}  # unreadable: its shards are re-checked one by one anyway
+        # unreadable: its shards are re-checked one by one, but not overwritten when they are
+        # another config's
+        _refuse_foreign_shards(motion_dir, digest)
+        return {}
     if manifest.get("config_hash") != digest:
         raise GenerationError(
             f"{motion_dir} holds a dataset of config {manifest.get('config_hash')}, this run's "
             f"config is {digest}: choose another 'out' or delete that folder"
         )
     return {int(e["index"]): e for e in manifest["shards"]}
+
+
+def _refuse_foreign_shards(motion_dir: Path, digest: str) -> None:
+    """Without a readable manifest, the shards' own metadata says whose they are: one of
+    another config (a readable file whose config hash differs) would be overwritten, so it
+    is an error, as a manifest of another config is."""
+    for path in sorted(motion_dir.glob("part-*.parquet")):
+        try:
+            metadata = pq.read_schema(path).metadata or {}
+        except (OSError, pa.ArrowException):
+            continue  # unreadable: a broken shard of any config, relabelled
+        theirs = metadata.get(shards.META_CONFIG_HASH.encode(), b"").decode()
+        if theirs and theirs != digest:
+            raise GenerationError(
+                f"{motion_dir} has no readable manifest and its {path.name} is of config "
+                f"{theirs}, this run's config is {digest}: choose another 'out' or delete "
+                "that folder"
+            )
 
 
 def _run(

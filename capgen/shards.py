@@ -395,7 +395,8 @@ def validate_dataset(root: Path) -> list[Problem]:
     folder. Each shard must open, have the manifest's columns, config hash and schema
     version, hold exactly its ``sample_id``s (so its row count matches the manifest) and
     the manifest's SHA-256; no ``part-*`` file may be missing from or extra to the manifest,
-    and no ``sample_id`` may appear twice, across motions included.
+    and no ``sample_id`` may appear twice, across motions included. A subfolder of a dataset
+    folder with ``part-*`` files but no manifest is a problem too.
     """
     root = Path(root)
     if not root.is_dir():
@@ -405,6 +406,17 @@ def validate_dataset(root: Path) -> list[Problem]:
         return [Problem(root, f"no <motion>/{MANIFEST_NAME} below this folder")]
     problems = [p for folder in folders for p in validate_motion_dir(folder)]
     problems += _duplicates(folders)
+    if folders != [root]:  # a dataset folder: a motion folder without its manifest is bad too
+        for folder in sorted(p for p in root.iterdir() if p.is_dir() and p not in folders):
+            parts = len(list(folder.glob("part-*.parquet")))
+            if parts:
+                problems.append(
+                    Problem(
+                        folder / MANIFEST_NAME,
+                        f"missing beside {parts} part files: rerun the cap-generate command "
+                        "that made them (it rewrites the manifest and keeps valid shards)",
+                    )
+                )
     return problems
 
 

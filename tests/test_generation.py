@@ -483,6 +483,28 @@ def test_bad_labeler_and_ray_settings_are_refused_naming_the_field(tmp_path: Pat
     assert not (tmp_path / "data").exists()
 
 
+def test_shards_of_another_config_without_a_manifest_are_neither_overwritten_nor_missed(
+    ray_session: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "data"
+    generate([_settings(samples=10)], out, sampler=standin_sampler(), progress=False)
+    (out / "zero_step" / MANIFEST_NAME).unlink()
+    before = (out / "zero_step" / "part-00000.parquet").read_bytes()
+    with pytest.raises(GenerationError, match=r"has no readable manifest and its part-00000"):
+        generate([_settings(samples=10, seed=12)], out, sampler=standin_sampler(), progress=False)
+    assert (out / "zero_step" / "part-00000.parquet").read_bytes() == before
+    # The same config rewrites the manifest and keeps the shards.
+    again = generate([_settings(samples=10)], out, sampler=standin_sampler(), progress=False)
+    assert again.motions[0].skipped == (0, 1) and validate_dataset(out) == []
+    # A motion folder that lost its manifest is reported, not skipped.
+    stray = out / "one_step_foot"
+    stray.mkdir()
+    (stray / "part-00000.parquet").write_bytes(before)
+    problems = validate_dataset(out)
+    assert [str(p.file) for p in problems] == [str(stray / MANIFEST_NAME)]
+    assert "missing beside 1 part files" in problems[0].reason
+
+
 def test_max_in_flight_below_one_is_refused(ray_session: str, tmp_path: Path) -> None:
     with pytest.raises(GenerationError, match=r"max_in_flight: 0 is not >= 1"):
         generate([_settings()], tmp_path, sampler=standin_sampler(), max_in_flight=0)
