@@ -23,6 +23,7 @@ Every sampler takes an explicit :class:`numpy.random.Generator`; shards get thei
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -68,12 +69,20 @@ class SamplingConfig:
 
     def __post_init__(self) -> None:
         for name in ("stance_tilt_max_deg", "momentum_elevation_max_deg", "capture_tilt_max_deg"):
-            if not 0.0 <= getattr(self, name) <= 90.0:
+            if not 0.0 <= getattr(self, name) <= 90.0:  # NaN fails too
                 raise SamplingConfigError(name, "must be in [0, 90] deg")
         if not 0.0 < self.com_xy_scale <= 1.0:
             raise SamplingConfigError("com_xy_scale", "must be in (0, 1]")
-        if self.momentum_per_mass_max_mps < 0.0 or self.foot_depth_max_m < 0.0:
-            raise SamplingConfigError("momentum_per_mass_max_mps", "ranges must be >= 0")
+        for name in (
+            "stance_xy_range_m",
+            "stance_z_range_m",
+            "momentum_per_mass_max_mps",
+            "foot_depth_max_m",
+            "palm_depth_min_m",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):  # NaN fails too
+                raise SamplingConfigError(name, f"must be a finite range >= 0, got {value}")
 
 
 def shard_seeds(seed: int, n_shards: int) -> list[np.random.SeedSequence]:

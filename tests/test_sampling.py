@@ -172,3 +172,9 @@ def test_config_checks_its_ranges() -> None:
         SamplingConfig(stance_tilt_max_deg=120.0)
     with pytest.raises(SamplingConfigError, match="'com_xy_scale'"):
         SamplingConfig(com_xy_scale=0.0)
+    with pytest.raises(SamplingConfigError, match="'foot_depth_max_m': must be a finite range"):
+        SamplingConfig(foot_depth_max_m=-0.1)
+    with pytest.raises(SamplingConfigError, match="'stance_xy_range_m'"):
+        SamplingConfig(stance_xy_range_m=float("nan"))
+    with pytest.raises(SamplingConfigError, match="'palm_depth_min_m'"):
+        SamplingConfig(palm_depth_min_m=-1.0)
