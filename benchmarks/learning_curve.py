@@ -90,7 +90,14 @@ def with_overrides(
     """``config`` with each ``FIELD=VALUE`` of ``overrides`` applied, typed and checked by the
     :class:`TrainConfig` schema as ``cap-train`` would; an unknown field, a malformed item or
     a value of the wrong type is a usage error naming it."""
-    names = {f.name for f in fields(TrainConfig)} - {"data", "test_data", "mlflow", "motion"}
+    names = {f.name for f in fields(TrainConfig)} - {
+        "data",
+        "test_data",
+        "mlflow",
+        "motion",
+        "model",
+        "train",
+    } | {"model.hidden_units", "train.lr"}
     for item in overrides:
         name, sep, _ = item.partition("=")
         if not sep or name not in names:
@@ -103,7 +110,7 @@ def with_overrides(
         parser.error(f"--set: {error}".splitlines()[0])
     result = OmegaConf.to_object(merged)
     assert isinstance(result, TrainConfig)
-    return result
+    return result.resolved()
 
 
 def write_predictions(

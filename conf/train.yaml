@@ -2,6 +2,7 @@
 #   cap-train motion=zero_step data=data/capture-v1/train test_data=data/capture-v1/test
 #   cap-train motion=all data=... test_data=...
 #   cap-train -m motion=zero_step data=... test_data=... ensemble=1,5   # one MLflow run per job
+#   cap-train -m data=... test_data=... model.hidden_units=128,256 train.lr=5e-5,1e-4
 defaults:
   - train_schema
   - _self_
@@ -32,6 +33,11 @@ register: true            # register capturability-<motion>, apply the champion 
 accuracy_floor: 0.9       # [-] test accuracy needed to become champion
 min_test_samples: 5000    # [-] test samples needed per motion (5,000: accuracy known to about
                           # half a point; lower it for a small experiment)
+model:
+  hidden_units: null      # [-] width of every hidden layer, replacing hidden's widths (the
+                          # sweep name: cap-train -m model.hidden_units=128,256 train.lr=5e-5,1e-4)
+train:
+  lr: null                # [-] Adam step size, replacing learning_rate (the sweep name)
 
 mlflow:
   tracking_uri: null      # null: sqlite:///<cwd>/mlruns/mlflow.db; or http://server:5000

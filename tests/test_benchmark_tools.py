@@ -194,6 +194,8 @@ def test_learning_curve_set_overrides_are_typed_by_the_train_schema() -> None:
     config = with_overrides(base, ["max_epochs=600", "hidden=[512,512]", "ensemble=5"], parser)
     assert (config.max_epochs, config.hidden, config.ensemble) == (600, [512, 512], 5)
     assert config.learning_rate == base.learning_rate  # the rest untouched
+    swept = with_overrides(base, ["model.hidden_units=128", "train.lr=2e-4"], parser)
+    assert (swept.hidden, swept.learning_rate) == ([128, 128, 128], 2e-4)
     for bad in (["max_epochs=abc"], ["no_such_field=1"], ["max_epochs"]):
         with pytest.raises(SystemExit):
             with_overrides(base, bad, parser)

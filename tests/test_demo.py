@@ -25,7 +25,7 @@ def test_demo_runs_the_pipeline_in_miniature_and_resumes(ray_session: str, tmp_p
     text = stream.getvalue()
     standing = results[0]
     assert standing.captured is True  # the first built-in case: standing still
-    for step in ("1/4", "2/4 cap-generate", "3/4 cap-train", "4/4 predictions"):
+    for step in ("1/4", "2/4 cap-generate", "3/4 cap-train", "4/4 capture probabilities"):
         assert step in text
     for split in ("train", "test"):
         assert validate_dataset(tmp_path / "data" / split / "zero_step") == []
@@ -35,7 +35,7 @@ def test_demo_runs_the_pipeline_in_miniature_and_resumes(ray_session: str, tmp_p
     assert str(champion.version) == "1"
     assert {e.name for e in client.search_experiments()} >= {"capgen", "captrain"}
     # The prediction table lists the zero-step cases with both models' probabilities.
-    table = text.split("4/4 predictions")[1]
+    table = text.split("4/4 capture probabilities")[1]
     assert "standing still" in table and "shipped model" in table
     row = next(line for line in table.splitlines() if line.startswith("standing still"))
     assert len(row.split()) == 5 and "-" not in row.split()[3:]  # champion and shipped given

@@ -714,7 +714,9 @@ def test_hydra_config_composes_with_paper_defaults() -> None:
 def test_hydra_multirun_gives_one_clean_run_per_job(
     datasets: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The basic launcher runs both jobs in this process: neither may leak into the other."""
+    """The basic launcher runs both jobs in this process: neither may leak into the other.
+    The sweep is written with the training issue's names (``model.hidden_units``,
+    ``train.lr``), which fold into ``hidden`` and ``learning_rate``."""
     monkeypatch.chdir(tmp_path)
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     threads = torch.get_num_threads()
@@ -729,7 +731,8 @@ def test_hydra_multirun_gives_one_clean_run_per_job(
         "register=false",
         "min_test_samples=100",
         f"num_threads={max(1, threads - 1)}",
-        "seed=0,1",
+        "model.hidden_units=8,16",
+        "train.lr=2e-3",
     ]
     monkeypatch.setattr("sys.argv", argv)
     train_cli.main()
@@ -742,7 +745,8 @@ def test_hydra_multirun_gives_one_clean_run_per_job(
     children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
     assert len(parents) == 2 and len(children) == 2
     assert {r.data.tags["mlflow.parentRunId"] for r in children} == {r.info.run_id for r in parents}
-    assert sorted(r.data.params["seed"] for r in children) == ["0", "1"]
+    assert sorted(r.data.params["hidden"] for r in children) == ["[16]", "[8]"]
+    assert {r.data.params["learning_rate"] for r in children} == {"0.002"}
     assert all(r.info.status == "FINISHED" for r in runs)
 
 

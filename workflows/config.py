@@ -13,7 +13,7 @@ from Python it may also be a robot name or a path to a robot YAML file (see
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -203,6 +203,30 @@ __all__ += [
 
 
 @dataclass
+class SweepModelNames:
+    """The network's settings under the names of the training issue's sweep example
+    (``cap-train -m model.hidden_units=128,256 train.lr=5e-5,1e-4``); ``null`` keeps the flat
+    field (``hidden``), a value replaces it.
+
+    Attributes:
+        hidden_units: Width of every hidden layer, their number kept (``hidden``) [-].
+    """
+
+    hidden_units: int | None = None
+
+
+@dataclass
+class SweepTrainNames:
+    """The optimiser's settings under the sweep example's names (see :class:`SweepModelNames`).
+
+    Attributes:
+        lr: Adam step size (``learning_rate``) [-].
+    """
+
+    lr: float | None = None
+
+
+@dataclass
 class TrainConfig:
     """Configuration of ``cap-train``.
 
@@ -236,6 +260,8 @@ class TrainConfig:
         min_test_samples: Test samples a motion needs at least, unlabelled ones included (the
             issue's 5,000 give the accuracy to about half a point; set it lower for a small
             experiment) [-].
+        model: ``model.hidden_units``, the sweep example's name for the layer width.
+        train: ``train.lr``, the sweep example's name for ``learning_rate``.
         mlflow: MLflow settings (experiment ``captrain``).
     """
 
@@ -260,7 +286,25 @@ class TrainConfig:
     register: bool = True
     accuracy_floor: float = 0.9
     min_test_samples: int = 5000
+    model: SweepModelNames = field(default_factory=SweepModelNames)
+    train: SweepTrainNames = field(default_factory=SweepTrainNames)
     mlflow: MlflowConfig = field(default_factory=lambda: MlflowConfig(experiment="captrain"))
+
+    def resolved(self) -> TrainConfig:
+        """This config with ``model.hidden_units`` and ``train.lr`` folded into ``hidden`` and
+        ``learning_rate`` (what is trained and logged), the group fields back to null."""
+        hidden, lr = list(self.hidden), self.learning_rate
+        if self.model.hidden_units is not None:
+            hidden = [int(self.model.hidden_units)] * len(hidden)
+        if self.train.lr is not None:
+            lr = float(self.train.lr)
+        return replace(
+            self,
+            hidden=hidden,
+            learning_rate=lr,
+            model=SweepModelNames(),
+            train=SweepTrainNames(),
+        )
 
 
 @dataclass

@@ -130,6 +130,7 @@ def torch_threads(n: int) -> Iterator[None]:
 
 def run(cfg: TrainConfig) -> list[MotionOutcome]:
     """Train every motion of ``cfg`` (see the module doc); paths should be absolute."""
+    cfg = cfg.resolved()  # model.hidden_units / train.lr into hidden / learning_rate
     motions = motions_of(cfg.motion)
     settings = settings_of(cfg)
     check_run_settings(cfg)
