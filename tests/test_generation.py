@@ -505,6 +505,26 @@ def test_shards_of_another_config_without_a_manifest_are_neither_overwritten_nor
     assert "missing beside 1 part files" in problems[0].reason
 
 
+def test_a_failed_cli_generation_records_what_it_finished(ray_session: str, tmp_path: Path) -> None:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    standin = standin_sampler()
+
+    def broken(robot: RobotModel, motion: str, n: int, rng: np.random.Generator) -> list:
+        raise RuntimeError("this sampler is broken")
+
+    with pytest.raises(Exception, match="this sampler is broken"):
+        generate_cli.run(
+            _cli_config(tmp_path / "data", uri),
+            sampler=Sampler(broken, standin.shard_seeds, standin.name),
+        )
+    client = mlflow.MlflowClient(uri)
+    run = client.get_run(_last_run_id(uri))
+    assert run.info.status == "FAILED" and run.data.tags["capgen.ended_early"] == "true"
+    assert run.data.metrics["samples_done.zero_step"] == 0
+    logged = [a.path for a in client.list_artifacts(run.info.run_id, "manifests/zero_step")]
+    assert logged == [f"manifests/zero_step/{MANIFEST_NAME}"]
+
+
 def test_max_in_flight_below_one_is_refused(ray_session: str, tmp_path: Path) -> None:
     with pytest.raises(GenerationError, match=r"max_in_flight: 0 is not >= 1"):
         generate([_settings()], tmp_path, sampler=standin_sampler(), max_in_flight=0)

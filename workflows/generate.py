@@ -165,16 +165,20 @@ def _run_locked(
             ended = end_stale_runs(uri, experiment_id, cfg, run.info.run_id)
             if ended:
                 mlflow.set_tag("capgen.resumes_runs", ",".join(ended))
-            summary = generate(
-                settings,
-                cfg.out,
-                sampler=sampler,
-                featuriser=featuriser,
-                max_in_flight=cfg.max_in_flight,
-                progress=cfg.progress,
-                manifest_extra={"generate_config": _plain_config(cfg)},
-                lock=False,
-            )
+            try:
+                summary = generate(
+                    settings,
+                    cfg.out,
+                    sampler=sampler,
+                    featuriser=featuriser,
+                    max_in_flight=cfg.max_in_flight,
+                    progress=cfg.progress,
+                    manifest_extra={"generate_config": _plain_config(cfg)},
+                    lock=False,
+                )
+            except BaseException:
+                _log_partial(Path(cfg.out), [s.motion for s in settings])
+                raise
             _log_summary(summary)
     finally:
         if started_ray:
@@ -255,6 +259,23 @@ def _log_summary(summary: GenerationSummary) -> None:
     mlflow.set_tag("code_version", summary.code_version)
     for motion in summary.motions:
         _log_motion(motion)
+
+
+def _log_partial(out: Path, motions: list[str]) -> None:
+    """What a failed or interrupted generation finished, on its (then FAILED or KILLED) run:
+    each motion's manifest as written at the failure (the shards it lists are kept and a
+    rerun resumes from them) and its rows done. Best effort: the run's own error matters more."""
+    for motion in motions:
+        path = out / motion / MANIFEST_NAME
+        try:
+            if not path.is_file():
+                continue
+            mlflow.log_artifact(str(path), artifact_path=f"manifests/{motion}")
+            totals = json.loads(path.read_text()).get("totals", {})
+            mlflow.log_metric(f"samples_done.{motion}", float(totals.get("rows", 0)))
+        except Exception as e:  # the run's own error must not be hidden
+            warnings.warn(f"{path}: not logged to MLflow ({e})", RuntimeWarning, stacklevel=2)
+    mlflow.set_tag("capgen.ended_early", "true")
 
 
 def _log_motion(motion: MotionSummary) -> None:
