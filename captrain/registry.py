@@ -228,6 +228,18 @@ def promote_if_better(
                 current,
                 rescored,
             )
+    # MLflow has no compare-and-set on aliases: read the alias again just before moving it,
+    # so that a champion crowned meanwhile by a parallel job is not overwritten unjudged
+    # (the window left is the two calls apart, not the whole decision with its re-scoring).
+    now = champion_version(client, name)
+    if now != current:
+        return PromotionDecision(
+            False,
+            f"champion moved from v{current} to v{now} while this decision ran; run the rule "
+            "again (cap-register or cap-train) to compare with it",
+            now,
+            rescored,
+        )
     client.set_registered_model_alias(name, CHAMPION, version)
     if current is None:
         why = "no champion yet"

@@ -680,6 +680,15 @@ def test_champion_that_cannot_be_scored_is_not_comparable(
     assert "no usable test_accuracy tag" in rescored.reason and "re-scored" in rescored.reason
     assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "1"
 
+    # The alias moves (a parallel job) while this decision re-scores the champion: the rule
+    # does not overwrite what it has not judged.
+    def crowned_meanwhile(version: str) -> float:
+        client.set_registered_model_alias(name, CHAMPION, "2")
+        return 0.0
+
+    raced = promote_if_better(client, name, "2", 1.0, "another", 0.0, crowned_meanwhile)
+    assert not raced.promoted and "champion moved from v1 to v2" in raced.reason
+
 
 def test_invalid_dataset_stops_before_any_run(tmp_path: Path) -> None:
     folder = write_synthetic_dataset(tmp_path / "train", samples=40, shard_size=20)
