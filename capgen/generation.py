@@ -18,6 +18,8 @@ workers run with one BLAS/OpenMP thread so that floating point sums are the same
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import fcntl
 import hashlib
 import importlib
@@ -490,6 +492,12 @@ class _MotionPlan:
 
 #: File in a motion folder that its writing driver holds locked (``flock``), never removed.
 LOCK_NAME = ".capgen.lock"
+#: Seconds a failed run waits for its cancelled shard tasks to end before it unlocks.
+CANCEL_WAIT_S = 30.0
+#: ``(st_dev, st_ino)`` of the lock files this process holds (a second take is a bug).
+_HELD_LOCKS: set[tuple[int, int]] = set()
+#: ``flock`` errors of file systems without it (Lustre without ``-o flock``, NFS ``nolock``).
+_NO_FLOCK = frozenset({errno.ENOSYS, errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL})
 
 
 @contextmanager
@@ -504,7 +512,11 @@ def folder_locks(out_dir: Path | str, motions: Sequence[str]) -> Iterator[None]:
     lock. On a cluster file system ``flock`` is only as good as the file system's support.
 
     Raises:
-        GenerationError: Another process holds a folder's lock.
+        GenerationError: Another process holds a folder's lock, or this one already does (a
+            caller that holds them passes ``lock=False`` to :func:`generate`).
+
+    A file system without ``flock`` (ENOSYS, ENOLCK, EOPNOTSUPP, EINVAL) gets a warning and the
+    generation goes on unlocked.
     """
     with ExitStack() as stack:
         for motion in motions:
@@ -512,6 +524,13 @@ def folder_locks(out_dir: Path | str, motions: Sequence[str]) -> Iterator[None]:
             folder.mkdir(parents=True, exist_ok=True)
             fd = os.open(folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
             stack.callback(os.close, fd)  # closing releases the lock
+            info = os.fstat(fd)
+            key = (info.st_dev, info.st_ino)
+            if key in _HELD_LOCKS:
+                raise GenerationError(
+                    f"out: {folder} is already locked by this process; a caller holding "
+                    "folder_locks passes lock=False to generate"
+                )
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -520,6 +539,18 @@ def folder_locks(out_dir: Path | str, motions: Sequence[str]) -> Iterator[None]:
                     f"out: {folder} is being written by another generation ({holder}); wait "
                     "for it to end, or choose another out"
                 ) from None
+            except OSError as error:
+                if error.errno not in _NO_FLOCK:
+                    raise
+                warnings.warn(
+                    f"{folder / LOCK_NAME}: this file system cannot flock ({error.strerror}); "
+                    "generating unlocked: run one driver at a time on this folder",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+                continue
+            _HELD_LOCKS.add(key)
+            stack.callback(_HELD_LOCKS.discard, key)
             since = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
             os.ftruncate(fd, 0)
             os.pwrite(
@@ -757,7 +788,12 @@ def _run(
     finally:
         bar.close()
         for ref in in_flight:
-            ray.cancel(ref)
+            ray.cancel(ref)  # a running task gets a KeyboardInterrupt
+        if in_flight:
+            # let the cancelled tasks end before the caller releases the folder's lock (a
+            # reused Ray outlives this driver); their shards, if any, are atomic and valid
+            with contextlib.suppress(Exception):
+                ray.wait(list(in_flight), num_returns=len(in_flight), timeout=CANCEL_WAIT_S)
     return computed
 
 

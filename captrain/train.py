@@ -175,6 +175,18 @@ class TrainResult:
 EpochCallback = Callable[[EpochLog], None]
 
 
+def check_test_is_separate(data: LabelledData, test_data: LabelledData) -> None:
+    """Refuse a test set that shares samples with the training data (the same seed, or the
+    same folder): its figures would be those of training, not of a test."""
+    shared = np.intersect1d(data.sample_ids, test_data.sample_ids)
+    if len(shared):
+        raise CaptrainError(
+            f"test_data: {len(shared)} of its {len(test_data)} samples are also in data "
+            f"(e.g. {shared[0]}; a sample_id holds the generation seed): a test set must be "
+            "generated separately, with another seed= than the training data"
+        )
+
+
 def train(
     settings: TrainSettings,
     data: LabelledData,
@@ -186,13 +198,7 @@ def train(
         raise CaptrainError(
             f"test features {test_data.feature_names} differ from {data.feature_names}"
         )
-    shared = np.intersect1d(data.sample_ids, test_data.sample_ids)
-    if len(shared):
-        raise CaptrainError(
-            f"test_data: {len(shared)} of its {len(test_data)} samples are also in data "
-            f"(e.g. {shared[0]}; a sample_id holds the generation seed): a test set must be "
-            "generated separately, with another seed= than the training data"
-        )
+    check_test_is_separate(data, test_data)
     if settings.train_fraction != 1.0:
         data = data.subset(subset_mask(data.sample_ids, settings.train_fraction))
     train_split, val_split = split(data, settings.val_fraction)

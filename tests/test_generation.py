@@ -478,9 +478,15 @@ def test_bad_labeler_and_ray_settings_are_refused_naming_the_field(tmp_path: Pat
             generate_cli.run(replace(cfg, **overrides), sampler=standin_sampler())  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"touchdown_times: 0\.25 s is not a positive multiple"):
         CaptureSettings(touchdown_times=(0.2, 0.25))
+    for overrides, message in (
+        ({"ray": RayConfig(num_cpus=0)}, r"ray\.num_cpus: 0 is not >= 1"),
+        ({"max_in_flight": 0}, r"max_in_flight: 0 is not >= 1"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            generate_cli.run(replace(cfg, **overrides), sampler=standin_sampler())  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"ray\.num_cpus: 0 is not >= 1"):
         generate_cli.connect_ray(RayConfig(num_cpus=0))
-    assert not (tmp_path / "data").exists()
+    assert not (tmp_path / "data").exists() and not (tmp_path / "mlflow.db").exists()
 
 
 def test_shards_of_another_config_without_a_manifest_are_neither_overwritten_nor_missed(

@@ -63,7 +63,13 @@ from captrain.train import (
     training_targets,
 )
 from workflows import train as train_cli
-from workflows.config import CONF_DIR, MlflowConfig, TrainConfig
+from workflows.config import (
+    CONF_DIR,
+    MlflowConfig,
+    SweepModelNames,
+    SweepTrainNames,
+    TrainConfig,
+)
 
 __all__ = ["ray_session"]  # fixture, re-exported for pytest
 
@@ -356,6 +362,8 @@ def test_bad_training_settings_are_refused_naming_the_field(
         ({"num_threads": 0}, r"num_threads: 0 is not >= 1"),
         ({"accuracy_floor": 90.0}, r"accuracy_floor: 90\.0 is not a fraction in \[0, 1\]"),
         ({"min_test_samples": -1}, r"min_test_samples: -1 is negative"),
+        ({"model": SweepModelNames(hidden_units=0)}, r"model\.hidden_units: 0 is not >= 1"),
+        ({"train": SweepTrainNames(lr=-1.0)}, r"train\.lr: -1\.0 is not a positive number"),
     ):
         with pytest.raises(ValueError, match=message):
             train_cli.run(_cfg(datasets, uri, **overrides))
@@ -366,11 +374,16 @@ def test_bad_training_settings_are_refused_naming_the_field(
 
 
 def test_test_set_sharing_samples_with_the_training_data_is_refused(
-    datasets: tuple[Path, Path],
+    datasets: tuple[Path, Path], tmp_path: Path
 ) -> None:
     data = load_motion(datasets[0], "zero_step")
     with pytest.raises(CaptrainError, match=r"test_data: \d+ of its \d+ samples are also in data"):
         train(FAST, data, data.subset(np.arange(len(data)) < 50))
+    # cap-train refuses it before any MLflow run (no store is created).
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    with pytest.raises(CaptrainError, match=r"test_data: 5\d\d of its 5\d\d samples are also"):
+        train_cli.run(_cfg((datasets[0], datasets[0]), uri))
+    assert not (tmp_path / "mlflow.db").exists()
 
 
 def test_invalid_shard_is_refused_naming_the_file(tmp_path: Path) -> None:
@@ -755,6 +768,7 @@ def test_hydra_multirun_gives_one_clean_run_per_job(
     assert len(parents) == 2 and len(children) == 2
     assert {r.data.tags["mlflow.parentRunId"] for r in children} == {r.info.run_id for r in parents}
     assert sorted(r.data.params["hidden"] for r in children) == ["[16]", "[8]"]
+    assert sorted(r.data.params["model.hidden_units"] for r in children) == ["16", "8"]
     assert {r.data.params["learning_rate"] for r in children} == {"0.002"}
     assert all(r.info.status == "FINISHED" for r in runs)
 

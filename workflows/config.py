@@ -13,6 +13,7 @@ from Python it may also be a robot name or a path to a robot YAML file (see
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -292,19 +293,23 @@ class TrainConfig:
 
     def resolved(self) -> TrainConfig:
         """This config with ``model.hidden_units`` and ``train.lr`` folded into ``hidden`` and
-        ``learning_rate`` (what is trained and logged), the group fields back to null."""
+        ``learning_rate`` (what is trained); the group fields are kept, so that the runs of a
+        sweep log the names it was written with. Idempotent."""
         hidden, lr = list(self.hidden), self.learning_rate
         if self.model.hidden_units is not None:
+            if self.model.hidden_units < 1:
+                raise ValueError(
+                    f"model.hidden_units: {self.model.hidden_units} is not >= 1; e.g. "
+                    "model.hidden_units=256"
+                )
             hidden = [int(self.model.hidden_units)] * len(hidden)
         if self.train.lr is not None:
+            if not (math.isfinite(self.train.lr) and self.train.lr > 0.0):
+                raise ValueError(
+                    f"train.lr: {self.train.lr} is not a positive number; e.g. train.lr=5e-5"
+                )
             lr = float(self.train.lr)
-        return replace(
-            self,
-            hidden=hidden,
-            learning_rate=lr,
-            model=SweepModelNames(),
-            train=SweepTrainNames(),
-        )
+        return replace(self, hidden=hidden, learning_rate=lr)
 
 
 @dataclass

@@ -13,6 +13,7 @@ same config finishes only the missing shards.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
 from collections.abc import Mapping
@@ -41,6 +42,9 @@ from capgen.generation import (
     GenerationSummary,
     MotionSummary,
     Sampler,
+    config_hash,
+    default_featuriser,
+    default_sampler,
     folder_locks,
     generate,
 )
@@ -138,6 +142,15 @@ def run(
     :mod:`capgen.features`.
     """
     settings = generation_settings(cfg)  # a bad motion/robot/count fails before any work
+    if cfg.ray.num_cpus is not None and cfg.ray.num_cpus < 1:
+        raise ValueError(
+            f"ray.num_cpus: {cfg.ray.num_cpus} is not >= 1; e.g. ray.num_cpus=2, or null for all"
+        )
+    if cfg.max_in_flight is not None and cfg.max_in_flight < 1:
+        raise ValueError(
+            f"max_in_flight: {cfg.max_in_flight} is not >= 1; e.g. max_in_flight=4, or null "
+            "for twice the cluster's CPUs"
+        )
     uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path.cwd())
     experiment_id = ensure_experiment(uri, cfg.mlflow.experiment)
     mlflow.set_tracking_uri(uri)
@@ -177,7 +190,7 @@ def _run_locked(
                     lock=False,
                 )
             except BaseException:
-                _log_partial(Path(cfg.out), [s.motion for s in settings])
+                _log_partial(Path(cfg.out), settings, sampler, featuriser)
                 raise
             _log_summary(summary)
     finally:
@@ -261,21 +274,34 @@ def _log_summary(summary: GenerationSummary) -> None:
         _log_motion(motion)
 
 
-def _log_partial(out: Path, motions: list[str]) -> None:
-    """What a failed or interrupted generation finished, on its (then FAILED or KILLED) run:
-    each motion's manifest as written at the failure (the shards it lists are kept and a
-    rerun resumes from them) and its rows done. Best effort: the run's own error matters more."""
-    for motion in motions:
-        path = out / motion / MANIFEST_NAME
+def _log_partial(
+    out: Path,
+    settings: list[GenerationSettings],
+    sampler: Sampler | None,
+    featuriser: Featuriser | None,
+) -> None:
+    """What a failed or interrupted generation finished, on its (then FAILED) run: each
+    motion's manifest as written at the failure (the shards it lists are kept and a rerun
+    resumes from them) and its rows done; a manifest of another config (the run was refused
+    that folder) is not this run's and is left out. Best effort: the run's own error matters
+    more."""
+    sampler = sampler or default_sampler()
+    featuriser = featuriser or default_featuriser()
+    for s in settings:
+        path = out / s.motion / MANIFEST_NAME
         try:
             if not path.is_file():
                 continue
-            mlflow.log_artifact(str(path), artifact_path=f"manifests/{motion}")
-            totals = json.loads(path.read_text()).get("totals", {})
-            mlflow.log_metric(f"samples_done.{motion}", float(totals.get("rows", 0)))
+            manifest = json.loads(path.read_text())
+            if manifest.get("config_hash") != config_hash(s, sampler, featuriser):
+                continue
+            mlflow.log_artifact(str(path), artifact_path=f"manifests/{s.motion}")
+            rows = float(manifest.get("totals", {}).get("rows", 0))
+            mlflow.log_metric(f"samples_done.{s.motion}", rows)
         except Exception as e:  # the run's own error must not be hidden
             warnings.warn(f"{path}: not logged to MLflow ({e})", RuntimeWarning, stacklevel=2)
-    mlflow.set_tag("capgen.ended_early", "true")
+    with contextlib.suppress(Exception):
+        mlflow.set_tag("capgen.ended_early", "true")
 
 
 def _log_motion(motion: MotionSummary) -> None:

@@ -53,7 +53,7 @@ from captrain.registry import (
     version_tags,
 )
 from captrain.shipped import redact_uri
-from captrain.train import EpochLog, TrainResult, TrainSettings, train
+from captrain.train import EpochLog, TrainResult, TrainSettings, check_test_is_separate, train
 from workflows.config import CONF_DIR, TrainConfig
 from workflows.generate import (
     absolute_tracking_uri,
@@ -136,7 +136,8 @@ def run(cfg: TrainConfig) -> list[MotionOutcome]:
     check_run_settings(cfg)
     data = {m: load_motion(Path(cfg.data), m) for m in motions}  # validates first
     tests = {m: load_motion(Path(cfg.test_data), m) for m in motions}
-    for motion, test in tests.items():
+    for motion, test in tests.items():  # all refused before any run
+        check_test_is_separate(data[motion], test)
         samples = len(test) + test.dropped_null
         if samples < cfg.min_test_samples:
             raise CaptrainError(

@@ -128,17 +128,16 @@ class KinoDynamicSettings:
     check_torques: bool = True
     tol_base_wrench: float = 0.1
     torque_constraints: bool = True
+    torque_row_threshold: float = 0.8
+    torque_row_margin: float = 0.95
+    torque_slack: float = 1.1
+    early_exit: bool = True
 
     def __post_init__(self) -> None:
         if self.qp_backend not in QP_BACKENDS:
             raise ValueError(
                 f"qp_backend: {self.qp_backend!r} is not one of {QP_BACKENDS}; e.g. qp_backend=piqp"
             )
-
-    torque_row_threshold: float = 0.8
-    torque_row_margin: float = 0.95
-    torque_slack: float = 1.1
-    early_exit: bool = True
 
 
 @dataclass(frozen=True)
