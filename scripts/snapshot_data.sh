@@ -9,7 +9,7 @@
 #
 # Shards appear under their final names only once complete (capgen.shards writes `.tmp-*`
 # files and renames them), so a snapshot never holds half a shard. The frozen clone `code/` (a
-# repository of its own) and temporary files are ignored. The MLflow store `mlflow.db` is
+# repository of its own), temporary files and the drivers' `.capgen.lock` files are ignored. The MLflow store `mlflow.db` is
 # written while generation runs, so it is not committed itself: each snapshot commits a
 # consistent copy, `mlflow-snapshot.db` (SQLite's online backup); restore by copying it back.
 # Failures (a stale index.lock, a full disk) are printed to stderr and retried next interval.
@@ -34,7 +34,7 @@ cd "$root" || exit 2
 if [[ ! -d .git ]]; then
   git init --quiet . || exit 1
 fi
-for pattern in 'code/' 'code' '.tmp*' '*.db.tmp' 'mlflow.db' 'mlflow.db-*'; do
+for pattern in 'code/' 'code' '.tmp*' '.capgen.lock' '*.db.tmp' 'mlflow.db' 'mlflow.db-*'; do
   grep -qxF -- "$pattern" .gitignore 2>/dev/null || printf '%s\n' "$pattern" >> .gitignore
 done
 # an older snapshot may have committed the live store itself: keep the file, stop tracking it

@@ -29,6 +29,7 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 from ray_fixtures import mlflow_server, ray_session, standin_sampler
 
+from capgen import generation as generation_module
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings
 from capgen.capture.problem import CaptureProblem
 from capgen.generation import (
@@ -462,6 +463,29 @@ def test_a_folder_being_written_is_refused_to_a_second_driver(
     # The holder is gone (killed, as a driver with its machine): its lock went with it.
     summary = generate_cli.run(cfg, sampler=standin_sampler())
     assert summary.motions[0].rows == 12 and validate_dataset(tmp_path / "data") == []
+    assert not generation_module._HELD_LOCKS  # this process let go of them too
+
+    # A repair waits its turn too: a bad shard is left alone while a driver holds the folder.
+    bad = tmp_path / "data" / "zero_step" / "part-00001.parquet"
+    bad.write_bytes(bad.read_bytes()[:200])
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_LOCK, str(tmp_path / "data")],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+        with pytest.raises(GenerationError, match=r"is being written by another generation"):
+            validate_cli.run(
+                ValidateConfig(out=str(tmp_path / "data"), repair=True, progress=False),
+                sampler=standin_sampler(),
+                stream=io.StringIO(),
+            )
+        assert bad.stat().st_size == 200
+    finally:
+        holder.kill()
+        holder.wait()
 
 
 def test_bad_labeler_and_ray_settings_are_refused_naming_the_field(tmp_path: Path) -> None:

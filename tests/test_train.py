@@ -693,14 +693,19 @@ def test_champion_that_cannot_be_scored_is_not_comparable(
     assert "no usable test_accuracy tag" in rescored.reason and "re-scored" in rescored.reason
     assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "1"
 
-    # The alias moves (a parallel job) while this decision re-scores the champion: the rule
-    # does not overwrite what it has not judged.
+    # A parallel job crowns its own version (v3) while this decision re-scores the champion:
+    # the rule does not overwrite what it has not judged.
+    v2 = client.get_model_version(name, "2")
+    third = client.create_model_version(name, v2.source, v2.run_id).version
+    assert str(third) == "3"
+
     def crowned_meanwhile(version: str) -> float:
-        client.set_registered_model_alias(name, CHAMPION, "2")
+        client.set_registered_model_alias(name, CHAMPION, "3")
         return 0.0
 
     raced = promote_if_better(client, name, "2", 1.0, "another", 0.0, crowned_meanwhile)
-    assert not raced.promoted and "champion moved from v1 to v2" in raced.reason
+    assert not raced.promoted and "champion moved from v1 to v3" in raced.reason
+    assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "3"
 
 
 def test_invalid_dataset_stops_before_any_run(tmp_path: Path) -> None:

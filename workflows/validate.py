@@ -14,6 +14,7 @@ config, which keeps every valid shard (see :func:`capgen.generation.generate`).
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -68,17 +69,27 @@ def settings_from_manifest(manifest: Mapping[str, Any]) -> GenerationSettings:
     return generation_settings(cfg)[0]
 
 
+def _repair_locks(out: Path) -> contextlib.AbstractContextManager[None]:
+    """The locks of every motion folder of ``out`` (a dataset folder or one motion folder)."""
+    folders = motion_dirs(out) if out.is_dir() else []
+    if not folders:
+        return contextlib.nullcontext()
+    return folder_locks(folders[0].parent, [f.name for f in folders])
+
+
 def repair(
     problems: list[Problem],
     *,
     sampler: Sampler | None = None,
     featuriser: Featuriser | None = None,
     progress: bool = True,
+    lock: bool = True,
 ) -> GenerationSummary:
     """Regenerate exactly the shards named by ``problems`` (Ray must be initialised).
 
     Each motion folder is regenerated with its own manifest's config, under the folders'
-    locks (:func:`capgen.generation.folder_locks`: refused while a generation writes them).
+    locks (:func:`capgen.generation.folder_locks`: refused while a generation writes them;
+    ``lock=False`` when the caller holds them).
 
     Raises:
         GenerationError: a manifest is unreadable or of another motion than its folder, the
@@ -127,7 +138,7 @@ def repair(
             )
         plans.append((folder, settings, manifest.get("generate_config")))
     summaries = []
-    with folder_locks(root, [folder.name for folder in folders]):
+    with folder_locks(root, [f.name for f in folders]) if lock else contextlib.nullcontext():
         for folder, settings, extra in plans:  # each folder with its own config
             for path in by_folder[folder]:
                 path.unlink(missing_ok=True)
@@ -157,26 +168,35 @@ def run(
     featuriser: Featuriser | None = None,
     stream: IO[str] | None = None,
 ) -> list[Problem]:
-    """Validate ``cfg.out`` (and repair it when asked); returns the problems left."""
+    """Validate ``cfg.out`` (and repair it when asked); returns the problems left.
+
+    A repair holds the motion folders' locks from the first validation on, so that a
+    generation finishing meanwhile cannot turn what was found into the wrong repair.
+    """
     log = stream or sys.stdout
     out = Path(cfg.out)
-    problems = validate_dataset(out)
-    for problem in problems:
-        print(f"BAD {problem}", file=log)
-    if problems and cfg.repair:
-        started = connect_ray(cfg.ray)
-        try:
-            summary = repair(
-                problems, sampler=sampler, featuriser=featuriser, progress=cfg.progress
-            )
-        finally:
-            if started:
-                ray.shutdown()
-        redone = sum(len(m.computed) for m in summary.motions)
-        print(f"repaired: regenerated {redone} shards", file=log)
+    with _repair_locks(out) if cfg.repair else contextlib.nullcontext():
         problems = validate_dataset(out)
         for problem in problems:
-            print(f"STILL BAD {problem}", file=log)
+            print(f"BAD {problem}", file=log)
+        if problems and cfg.repair:
+            started = connect_ray(cfg.ray)
+            try:
+                summary = repair(
+                    problems,
+                    sampler=sampler,
+                    featuriser=featuriser,
+                    progress=cfg.progress,
+                    lock=False,
+                )
+            finally:
+                if started:
+                    ray.shutdown()
+            redone = sum(len(m.computed) for m in summary.motions)
+            print(f"repaired: regenerated {redone} shards", file=log)
+            problems = validate_dataset(out)
+            for problem in problems:
+                print(f"STILL BAD {problem}", file=log)
     if not problems:
         n = len(motion_dirs(out))
         print(f"OK {out}: {n} motion folder{'s' if n != 1 else ''}, every shard valid", file=log)
