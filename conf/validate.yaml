@@ -13,6 +13,11 @@ ray:
   address: null           # as cap-generate
   num_cpus: null
 
+mlflow:                   # a repair is tracked as a generation is (experiment capgen)
+  tracking_uri: null      # null: sqlite:///<cwd>/mlruns/mlflow.db; or http://server:5000
+  experiment: capgen
+  run_name: null          # null: repair-<folder name>
+
 hydra:
   job:
     chdir: false

@@ -478,7 +478,12 @@ def test_a_folder_being_written_is_refused_to_a_second_driver(
         assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
         with pytest.raises(GenerationError, match=r"is being written by another generation"):
             validate_cli.run(
-                ValidateConfig(out=str(tmp_path / "data"), repair=True, progress=False),
+                ValidateConfig(
+                    out=str(tmp_path / "data"),
+                    repair=True,
+                    progress=False,
+                    mlflow=MlflowConfig(tracking_uri=uri),
+                ),
                 sampler=standin_sampler(),
                 stream=io.StringIO(),
             )
@@ -593,19 +598,29 @@ def test_validate_names_the_bad_shard_and_repair_regenerates_only_it(
 
     # Another config (here the default sampler, not the stand-in the data was made with):
     # refused before anything is deleted.
+    tracking = MlflowConfig(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    repair_cfg = ValidateConfig(out=str(out), repair=True, progress=False, mlflow=tracking)
     with pytest.raises(GenerationError, match=r"cannot repair .*zero_step: its config hashes"):
-        validate_cli.run(ValidateConfig(out=str(out), repair=True, progress=False))
+        validate_cli.run(repair_cfg)
     assert bad.stat().st_size == 200
 
     log_path = tmp_path / "validate.log"
     with log_path.open("w") as log:
-        left = validate_cli.run(
-            ValidateConfig(out=str(out), repair=True, progress=False),
-            sampler=standin_sampler(),
-            stream=log,
-        )
+        left = validate_cli.run(repair_cfg, sampler=standin_sampler(), stream=log)
     assert left == []
     assert "repaired: regenerated 1 shards" in log_path.read_text()
+    # The repair is a generation run of its own (lineage of the regenerated shard).
+    client = mlflow.MlflowClient(tracking.tracking_uri)
+    experiment = client.get_experiment_by_name("capgen")
+    assert experiment is not None
+    repairs = client.search_runs(
+        [experiment.experiment_id], filter_string="tags.`capgen.repair` = 'true'"
+    )
+    assert [r.info.status for r in repairs] == ["FINISHED", "FAILED"]  # newest first
+    assert repairs[0].data.metrics["shards_computed"] == 1
+    assert repairs[0].data.params["problems"] == "1"
+    logged = {a.path for a in client.list_artifacts(repairs[0].info.run_id)}
+    assert {"problems.txt", "manifests"} <= logged
     after = {p.name: p.stat().st_mtime_ns for p in motion.glob("part-*.parquet")}
     assert {n for n in after if after[n] != before[n]} == {"part-00001.parquet"}
     assert validate_dataset(out) == []

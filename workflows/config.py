@@ -174,12 +174,15 @@ class ValidateConfig:
         repair: Regenerate exactly the bad shards (config from the manifests).
         progress: Show the progress bar while repairing.
         ray: Ray settings of a repair.
+        mlflow: Where a repair is tracked (a run ``repair-<folder>`` in experiment
+            ``capgen``, as a generation is).
     """
 
     out: str = MISSING
     repair: bool = False
     progress: bool = True
     ray: RayConfig = field(default_factory=RayConfig)
+    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
 
 def register_generation_configs() -> None:

@@ -192,7 +192,7 @@ def _run_locked(
             except BaseException:
                 _log_partial(Path(cfg.out), settings, sampler, featuriser)
                 raise
-            _log_summary(summary)
+            log_generation_summary(summary)
     finally:
         if started_ray:
             ray.shutdown()
@@ -256,8 +256,9 @@ def _params(cfg: GenerateConfig) -> dict[str, Any]:
     return {k: "null" if v is None else v for k, v in flat.items()}
 
 
-def _log_summary(summary: GenerationSummary) -> None:
-    """Metrics, manifests and dataset lineage of a finished generation."""
+def log_generation_summary(summary: GenerationSummary) -> None:
+    """Metrics, manifests and dataset lineage of a finished generation (or repair), on the
+    active run."""
     rows = sum(m.rows for m in summary.motions)
     mlflow.log_metrics(
         {
@@ -382,6 +383,7 @@ __all__ = [
     "end_stale_runs",
     "ensure_experiment",
     "generation_settings",
+    "log_generation_summary",
     "main",
     "run",
 ]

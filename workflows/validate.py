@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import hydra
+import mlflow
 import ray
 from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
@@ -46,7 +47,14 @@ from capgen.shards import (
     validate_dataset,
 )
 from workflows.config import CONF_DIR, GenerateConfig, ValidateConfig
-from workflows.generate import connect_ray, generation_settings
+from workflows.generate import (
+    absolute_tracking_uri,
+    connect_ray,
+    default_tracking_uri,
+    ensure_experiment,
+    generation_settings,
+    log_generation_summary,
+)
 
 
 def settings_from_manifest(manifest: Mapping[str, Any]) -> GenerationSettings:
@@ -67,6 +75,34 @@ def settings_from_manifest(manifest: Mapping[str, Any]) -> GenerationSettings:
         dt=float(plain["dt"]),
     )
     return generation_settings(cfg)[0]
+
+
+def _tracked_repair(
+    cfg: ValidateConfig,
+    problems: list[Problem],
+    sampler: Sampler | None,
+    featuriser: Featuriser | None,
+) -> GenerationSummary:
+    """:func:`repair` (the caller holds the locks) as an MLflow run of experiment ``capgen``:
+    the problems found, then what a generation logs (counts, manifests, dataset lineage)."""
+    uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path.cwd())
+    experiment_id = ensure_experiment(uri, cfg.mlflow.experiment)
+    mlflow.set_tracking_uri(uri)
+    started = connect_ray(cfg.ray)
+    run_name = cfg.mlflow.run_name or f"repair-{Path(cfg.out).name}"
+    try:
+        with mlflow.start_run(experiment_id=experiment_id, run_name=run_name):
+            mlflow.log_params({"out": cfg.out, "problems": len(problems)})
+            mlflow.set_tag("capgen.repair", "true")
+            mlflow.log_text("\n".join(str(p) for p in problems) + "\n", "problems.txt")
+            summary = repair(
+                problems, sampler=sampler, featuriser=featuriser, progress=cfg.progress, lock=False
+            )
+            log_generation_summary(summary)
+    finally:
+        if started:
+            ray.shutdown()
+    return summary
 
 
 def _repair_locks(out: Path) -> contextlib.AbstractContextManager[None]:
@@ -180,18 +216,7 @@ def run(
         for problem in problems:
             print(f"BAD {problem}", file=log)
         if problems and cfg.repair:
-            started = connect_ray(cfg.ray)
-            try:
-                summary = repair(
-                    problems,
-                    sampler=sampler,
-                    featuriser=featuriser,
-                    progress=cfg.progress,
-                    lock=False,
-                )
-            finally:
-                if started:
-                    ray.shutdown()
+            summary = _tracked_repair(cfg, problems, sampler, featuriser)
             redone = sum(len(m.computed) for m in summary.motions)
             print(f"repaired: regenerated {redone} shards", file=log)
             problems = validate_dataset(out)
@@ -216,7 +241,9 @@ def main(dict_cfg: DictConfig) -> None:
     """Hydra entry point; exits with status 1 when the dataset has problems left."""
     cfg = OmegaConf.to_object(dict_cfg)
     assert isinstance(cfg, ValidateConfig)
-    cfg.out = str((Path(get_original_cwd()) / cfg.out).resolve())
+    cwd = Path(get_original_cwd())
+    cfg.out = str((cwd / cfg.out).resolve())
+    cfg.mlflow.tracking_uri = absolute_tracking_uri(cfg.mlflow.tracking_uri, cwd)
     if run(cfg):
         sys.exit(1)
 
