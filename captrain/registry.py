@@ -3,8 +3,8 @@
 The model is logged as a :class:`captrain.pyfunc.CapturabilityPyfunc` with a column
 signature (the feature names), an input example of two rows and explicit pip requirements
 (no environment inference subprocess), and registered as ``capturability-<motion>``. Each
-version carries the tags ``test_accuracy``, ``test_set_sha256``, ``feature_schema_version``
-and ``motion``.
+version carries the tags ``test_accuracy``, ``test_set_sha256``, ``test_threshold``,
+``feature_schema_version`` and ``motion``.
 
 Champion rule: the alias moves to the new version only if its test accuracy is at least
 ``floor`` and at least the current champion's on the same test set. ``test_set_sha256`` is
@@ -13,8 +13,10 @@ When the champion was scored on another test set (or under an older hash), or it
 tag is missing, the caller may pass a ``score_champion`` function that scores it on this one
 (at the caller's threshold); without it, or when the champion cannot be scored (its feature
 schema is not today's), the two are not comparable and the alias stays. A recorded accuracy
-is compared as recorded (at the threshold of the champion's own run). The decision and its
-reason are returned (and tagged on the run by the caller).
+is compared as recorded when it was measured at the caller's threshold (the version's
+``test_threshold`` tag; versions from before the tag are taken at their word), else the
+champion is scored again as for another test set. The decision and its reason are returned
+(and tagged on the run by the caller).
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ from captrain.pyfunc import ARTIFACT_KEY, CapturabilityPyfunc
 CHAMPION = "champion"
 TAG_ACCURACY = "test_accuracy"
 TAG_TEST_SHA = "test_set_sha256"
+#: The probability threshold the version's ``test_accuracy`` was measured at.
+TAG_THRESHOLD = "test_threshold"
 #: Run tags of a training run that identify its data: the training dataset's manifest and
 #: content (shard files) hashes, the test dataset's manifest and content hashes, and the test
 #: examples' hash (``test_set_sha256``, :func:`captrain.data.examples_sha256`).
@@ -65,15 +69,22 @@ def motion_of_registered(name: str) -> str:
 
 
 def version_tags(
-    test_accuracy: float, test_set_sha256: str, motion: str, feature_schema_version: int
+    test_accuracy: float,
+    test_set_sha256: str,
+    motion: str,
+    feature_schema_version: int,
+    threshold: float | None = None,
 ) -> dict[str, str]:
     """The tags of a registered version (module doc), as strings."""
-    return {
+    tags = {
         TAG_ACCURACY: repr(float(test_accuracy)),
         TAG_TEST_SHA: test_set_sha256,
         "motion": motion,
         "feature_schema_version": str(feature_schema_version),
     }
+    if threshold is not None:
+        tags[TAG_THRESHOLD] = repr(float(threshold))
+    return tags
 
 
 def _requirements() -> list[str]:
@@ -174,8 +185,14 @@ def promote_if_better(
     test_set_sha256: str,
     floor: float,
     score_champion: ChampionScorer | None = None,
+    threshold: float | None = None,
 ) -> PromotionDecision:
-    """Apply the champion rule (module doc) and move the alias when it allows."""
+    """Apply the champion rule (module doc) and move the alias when it allows.
+
+    ``threshold`` is the one ``test_accuracy`` was measured at: a champion whose recorded
+    accuracy was measured at another (its ``test_threshold`` tag) is scored again like one of
+    another test set. A champion without the tag (older versions) is taken at its word.
+    """
     current = champion_version(client, name)
     if not (math.isfinite(test_accuracy) and test_accuracy >= floor):
         return PromotionDecision(
@@ -188,12 +205,18 @@ def promote_if_better(
     if current is not None:
         tags = client.get_model_version(name, current).tags
         best = _finite_or_nan(tags.get(TAG_ACCURACY))
-        if tags.get(TAG_TEST_SHA) != test_set_sha256 or not math.isfinite(best):
-            elsewhere = (
-                f"champion v{current} was scored on test set {tags.get(TAG_TEST_SHA)}"
-                if tags.get(TAG_TEST_SHA) != test_set_sha256
-                else f"champion v{current} has no usable {TAG_ACCURACY} tag"
-            )
+        theirs = _finite_or_nan(tags.get(TAG_THRESHOLD))
+        other_threshold = threshold is not None and math.isfinite(theirs) and theirs != threshold
+        if tags.get(TAG_TEST_SHA) != test_set_sha256 or not math.isfinite(best) or other_threshold:
+            if tags.get(TAG_TEST_SHA) != test_set_sha256:
+                elsewhere = f"champion v{current} was scored on test set {tags.get(TAG_TEST_SHA)}"
+            elif not math.isfinite(best):
+                elsewhere = f"champion v{current} has no usable {TAG_ACCURACY} tag"
+            else:
+                elsewhere = (
+                    f"champion v{current} was scored at threshold {theirs}, this model at "
+                    f"{threshold}"
+                )
             if score_champion is None:
                 return PromotionDecision(
                     False,
@@ -219,7 +242,11 @@ def promote_if_better(
                 )
             where = "re-scored on this test set"
             if tags.get(TAG_TEST_SHA) == test_set_sha256:
-                where += f" (no usable {TAG_ACCURACY} tag)"
+                where += (
+                    f" at threshold {threshold}"
+                    if other_threshold and math.isfinite(best)
+                    else f" (no usable {TAG_ACCURACY} tag)"
+                )
         if not test_accuracy >= best:
             return PromotionDecision(
                 False,

@@ -100,10 +100,22 @@ class ShippedModel:
     def test_set_sha256(self) -> str:
         return self.dataset[TAG_TEST_SHA]
 
+    @property
+    def threshold(self) -> float | None:
+        """The threshold its test accuracy was measured at (``params.json``), if recorded."""
+        try:
+            return float(self.params["threshold"])
+        except (KeyError, ValueError):
+            return None
+
     def version_tags(self) -> dict[str, str]:
         """The tags a registered version of it carries (as training sets them)."""
         return version_tags(
-            self.test_accuracy, self.test_set_sha256, self.motion, self.feature_schema_version
+            self.test_accuracy,
+            self.test_set_sha256,
+            self.motion,
+            self.feature_schema_version,
+            self.threshold,
         )
 
 

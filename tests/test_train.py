@@ -51,7 +51,7 @@ from captrain.metrics import (
     wilson_interval,
 )
 from captrain.model import load_classifier, save_classifier
-from captrain.registry import CHAMPION, promote_if_better, registered_name
+from captrain.registry import CHAMPION, TAG_THRESHOLD, promote_if_better, registered_name
 from captrain.synthetic import write_synthetic_dataset
 from captrain.train import (
     REASON_CLASSES,
@@ -692,6 +692,20 @@ def test_champion_that_cannot_be_scored_is_not_comparable(
     assert not rescored.promoted and rescored.champion_rescored_accuracy == 0.25
     assert "no usable test_accuracy tag" in rescored.reason and "re-scored" in rescored.reason
     assert str(client.get_model_version_by_alias(name, CHAMPION).version) == "1"
+
+    # A champion measured at another threshold is scored again at this one; without a scorer
+    # the two are not comparable. cap-train recorded v1's threshold.
+    assert client.get_model_version(name, "1").tags[TAG_THRESHOLD] == "0.5"
+    client.set_model_version_tag(name, "1", "test_accuracy", "0.9")
+    other = promote_if_better(client, name, "2", 0.95, same_set, 0.0, threshold=0.3)
+    assert not other.promoted and "not comparable" in other.reason
+    assert "scored at threshold 0.5, this model at 0.3" in other.reason
+    again_at = promote_if_better(client, name, "2", 0.95, same_set, 0.0, lambda v: 0.96, 0.3)
+    assert not again_at.promoted and again_at.champion_rescored_accuracy == 0.96
+    assert "re-scored on this test set at threshold 0.3" in again_at.reason
+    same_threshold = promote_if_better(client, name, "2", 0.95, same_set, 0.0, threshold=0.5)
+    assert same_threshold.promoted  # 0.95 >= the recorded 0.9, both at 0.5
+    client.set_registered_model_alias(name, CHAMPION, "1")
 
     # A parallel job crowns its own version (v3) while this decision re-scores the champion:
     # the rule does not overwrite what it has not judged.

@@ -120,7 +120,13 @@ def _register(
             f"runs:/{run_id}/model", name, tags=shipped.version_tags()
         ).version
         promotion = promote_if_better(
-            client, name, str(version), shipped.test_accuracy, shipped.test_set_sha256, floor
+            client,
+            name,
+            str(version),
+            shipped.test_accuracy,
+            shipped.test_set_sha256,
+            floor,
+            threshold=shipped.threshold,
         )
         mlflow.set_tags(
             {

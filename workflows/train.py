@@ -216,6 +216,7 @@ def _train_motion(
         test.examples_sha256,
         data.motion,
         result.classifier.spec.feature_schema_version,
+        settings.threshold,
     )
     if settings.train_fraction != 1.0:  # a learning-curve model says so in the registry too
         tags["train_fraction"] = repr(settings.train_fraction)
@@ -231,6 +232,7 @@ def _train_motion(
             test.examples_sha256,
             cfg.accuracy_floor,
             score_champion=champion_scorer(name, test, settings.threshold),
+            threshold=settings.threshold,
         )
         mlflow.set_tags(
             {
