@@ -15,6 +15,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -434,6 +436,22 @@ with folder_locks(sys.argv[1], ["zero_step"]):
 """
 
 
+@contextmanager
+def _lock_holder(out: Path) -> Iterator[subprocess.Popen[str]]:
+    """Another process holding ``out/zero_step``'s lock (a live driver) for the block; killed
+    at its end, as a driver dies with its machine."""
+    env = os.environ | {"PYTHONPATH": os.pathsep.join(sys.path)}
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_LOCK, str(out)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+        yield holder
+    finally:
+        holder.kill()
+        holder.wait()
+
+
 def test_a_folder_being_written_is_refused_to_a_second_driver(
     ray_session: str, tmp_path: Path
 ) -> None:
@@ -441,15 +459,7 @@ def test_a_folder_being_written_is_refused_to_a_second_driver(
     refused naming the holder, before any shard or manifest; once it ends, the folder is free."""
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     cfg = _cli_config(tmp_path / "data", uri)
-    env = os.environ | {"PYTHONPATH": os.pathsep.join(sys.path)}
-    holder = subprocess.Popen(
-        [sys.executable, "-c", _HOLD_LOCK, str(tmp_path / "data")],
-        stdout=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+    with _lock_holder(tmp_path / "data") as holder:
         message = rf"out: .*zero_step is being written by another generation \(pid {holder.pid} on "
         with pytest.raises(GenerationError, match=message):
             generate([_settings()], tmp_path / "data", sampler=standin_sampler(), progress=False)
@@ -457,9 +467,6 @@ def test_a_folder_being_written_is_refused_to_a_second_driver(
             generate_cli.run(cfg, sampler=standin_sampler())
         assert not list((tmp_path / "data" / "zero_step").glob("part-*"))
         assert not (tmp_path / "data" / "zero_step" / MANIFEST_NAME).exists()
-    finally:
-        holder.kill()
-        holder.wait()
     # The holder is gone (killed, as a driver with its machine): its lock went with it.
     summary = generate_cli.run(cfg, sampler=standin_sampler())
     assert summary.motions[0].rows == 12 and validate_dataset(tmp_path / "data") == []
@@ -468,14 +475,7 @@ def test_a_folder_being_written_is_refused_to_a_second_driver(
     # A repair waits its turn too: a bad shard is left alone while a driver holds the folder.
     bad = tmp_path / "data" / "zero_step" / "part-00001.parquet"
     bad.write_bytes(bad.read_bytes()[:200])
-    holder = subprocess.Popen(
-        [sys.executable, "-c", _HOLD_LOCK, str(tmp_path / "data")],
-        stdout=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+    with _lock_holder(tmp_path / "data"):
         with pytest.raises(GenerationError, match=r"is being written by another generation"):
             validate_cli.run(
                 ValidateConfig(
@@ -488,9 +488,6 @@ def test_a_folder_being_written_is_refused_to_a_second_driver(
                 stream=io.StringIO(),
             )
         assert bad.stat().st_size == 200
-    finally:
-        holder.kill()
-        holder.wait()
 
 
 def test_bad_labeler_and_ray_settings_are_refused_naming_the_field(tmp_path: Path) -> None:
