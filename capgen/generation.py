@@ -509,14 +509,13 @@ def folder_locks(out_dir: Path | str, motions: Sequence[str]) -> Iterator[None]:
     one (or a ``cap-validate repair=true`` while a generation runs) is refused instead, naming
     the holder. The lock is the folder's :data:`LOCK_NAME` file under ``flock``, released
     when the driver's process ends however it ends, so a killed driver never leaves a stale
-    lock. On a cluster file system ``flock`` is only as good as the file system's support.
+    lock. On a cluster file system ``flock`` is only as good as the file system's support;
+    one without it (ENOSYS, ENOLCK, EOPNOTSUPP, EINVAL) gets a warning and the generation
+    goes on unlocked.
 
     Raises:
         GenerationError: Another process holds a folder's lock, or this one already does (a
             caller that holds them passes ``lock=False`` to :func:`generate`).
-
-    A file system without ``flock`` (ENOSYS, ENOLCK, EOPNOTSUPP, EINVAL) gets a warning and the
-    generation goes on unlocked.
     """
     with ExitStack() as stack:
         for motion in motions:
