@@ -55,8 +55,11 @@ from capgen.robot import RobotConfig, RobotModel, load_robot
 #: and bitwise reproducible BLAS reductions).
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: Ray re-runs a shard whose worker process died this many times (system failures only:
-#: an exception in our code is a bug and fails the run).
+#: an exception in our code is a bug and fails the shard).
 MAX_RETRIES = 3
+#: A run stops submitting shards once this many have failed (a bug that fails every shard
+#: is not worth hours of failures); fewer failed shards let the others finish first.
+FAILED_SHARDS_LIMIT = 3
 
 
 class GenerationError(CapgenError):
@@ -520,7 +523,7 @@ def folder_locks(out_dir: Path | str, motions: Sequence[str]) -> Iterator[None]:
     with ExitStack() as stack:
         for motion in motions:
             folder = Path(out_dir) / motion
-            folder.mkdir(parents=True, exist_ok=True)
+            shards.make_dirs_durable(folder)
             fd = os.open(folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
             stack.callback(os.close, fd)  # closing releases the lock
             info = os.fstat(fd)
@@ -592,6 +595,8 @@ def generate(
     Raises:
         GenerationError: ``out_dir/<motion>`` holds a dataset of another config, or another
             process is writing it.
+        ShardsFailedError: Some shards failed (named with their causes); the others were
+            finished and their manifests list them.
     """
     if not ray.is_initialized():
         raise GenerationError("generate: Ray is not initialised; call ray.init(...) first")
@@ -668,7 +673,7 @@ def _prepare(
 ) -> _MotionPlan:
     """Plan a motion: clean stale temporaries, check the folder's config, keep valid shards."""
     motion_dir = out / settings.motion
-    motion_dir.mkdir(parents=True, exist_ok=True)
+    shards.make_dirs_durable(motion_dir)
     removed = shards.remove_stale_temporaries(motion_dir)
     specs = plan_shards(settings, sampler, featuriser, code)
     digest = specs[0].config_hash
@@ -743,7 +748,9 @@ def _run(
     """Submit the missing shards, at most ``max_in_flight`` at once; returns samples computed.
 
     A motion's manifest is rewritten with ``write_manifest`` when one of its shards finishes
-    and its last rewrite is at least ``manifest_every_s`` old.
+    and its last rewrite is at least ``manifest_every_s`` old. A shard that fails is
+    collected and the others go on (new submissions stop at :data:`FAILED_SHARDS_LIMIT`
+    failures); :class:`ShardsFailedError` names them at the end.
     """
     todo = deque(
         (plan, spec) for plan in plans for spec in plan.specs if spec.index not in plan.records
@@ -754,6 +761,7 @@ def _run(
     settings_refs = {id(p): ray.put(p.settings) for p in plans}
     in_flight: dict[ray.ObjectRef, tuple[_MotionPlan, ShardSpec]] = {}
     computed = 0
+    failed: list[_FailedShard] = []
     written_at: dict[int, float] = {}
     bar = tqdm(
         total=total,
@@ -775,7 +783,16 @@ def _run(
             ready, _ = ray.wait(list(in_flight), num_returns=1)
             for ref in ready:
                 plan, spec = in_flight.pop(ref)
-                record: ShardRecord = ray.get(ref)
+                try:
+                    record: ShardRecord = ray.get(ref)
+                except ray.exceptions.RayError as e:
+                    # one shard's failure (an exception in the sampler, featuriser or writer,
+                    # or a worker that died more than MAX_RETRIES times) must not throw away
+                    # the shards still running nor stop the others: finish them, then report
+                    failed.append(_FailedShard(plan.motion_dir, spec, _cause(e)))
+                    if len(failed) >= FAILED_SHARDS_LIMIT:
+                        todo.clear()
+                    continue
                 plan.records[spec.index] = record
                 computed += record.rows
                 bar.update(record.rows)
@@ -793,7 +810,46 @@ def _run(
             # reused Ray outlives this driver); their shards, if any, are atomic and valid
             with contextlib.suppress(Exception):
                 ray.wait(list(in_flight), num_returns=len(in_flight), timeout=CANCEL_WAIT_S)
+    if failed:
+        raise ShardsFailedError(failed, done_rows + computed, total)
     return computed
+
+
+@dataclass(frozen=True)
+class _FailedShard:
+    motion_dir: Path
+    spec: ShardSpec
+    cause: str
+
+
+def _cause(error: BaseException) -> str:
+    """``Type: message`` of what failed in a task (the task's own exception, not Ray's
+    wrapper with its traceback)."""
+    cause = getattr(error, "cause", None)
+    inner = cause if isinstance(cause, BaseException) else error
+    first_line = (str(inner).strip().splitlines() or [""])[0]
+    return f"{type(inner).__name__}: {first_line}"
+
+
+class ShardsFailedError(GenerationError):
+    """Some shards failed; every other shard of the run was finished and kept.
+
+    Attributes:
+        shards: ``(motion folder / file, cause)`` of each failed shard.
+    """
+
+    def __init__(self, failed: Sequence[_FailedShard], done: int, total: int) -> None:
+        self.shards = tuple((f.motion_dir / f.spec.file_name, f.cause) for f in failed)
+        stopped = len(failed) >= FAILED_SHARDS_LIMIT
+        lines = [f"  {f.motion_dir.name}/{f.spec.file_name}: {f.cause}" for f in failed]
+        super().__init__(
+            f"{len(failed)} shard(s) failed"
+            + (f" (the run stopped submitting shards at {FAILED_SHARDS_LIMIT})" if stopped else "")
+            + f"; {done} of {total} samples are written and kept:\n"
+            + "\n".join(lines)
+            + "\nA rerun with the same config labels only the missing shards; an error of the "
+            "sampler or featuriser comes back with the same seed, so fix it first."
+        )
 
 
 def _postfix(plans: Sequence[_MotionPlan]) -> str:

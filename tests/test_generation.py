@@ -33,11 +33,13 @@ from ray_fixtures import mlflow_server, ray_session, standin_sampler
 
 from capgen import generation as generation_module
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings
-from capgen.capture.problem import CaptureProblem
+from capgen.capture.problem import MOTIONS, CaptureProblem
 from capgen.generation import (
+    FAILED_SHARDS_LIMIT,
     GenerationError,
     GenerationSettings,
     Sampler,
+    ShardsFailedError,
     config_hash,
     default_featuriser,
     generate,
@@ -194,6 +196,61 @@ def test_a_failed_motion_leaves_a_finished_one_complete(ray_session: str, tmp_pa
         generate([_settings(), foot], out, sampler=broken, progress=False)
     manifest = read_manifest(out / "zero_step")
     assert manifest["complete"] and manifest["totals"]["rows"] == 20
+
+
+def test_a_failing_shard_lets_the_others_finish_and_is_named(
+    ray_session: str, tmp_path: Path
+) -> None:
+    """A sampler that raises on one shard's seed: the run still labels every other shard,
+    then fails naming that shard and its cause; a fixed rerun labels only that shard."""
+    out = tmp_path / "out"
+    standin = standin_sampler()
+    inner = standin.sample_problems
+
+    def broken_on_shard_2(
+        robot: RobotModel, motion: str, n: int, rng: np.random.Generator
+    ) -> list[CaptureProblem]:
+        seed_sequence = rng.bit_generator.seed_seq
+        assert isinstance(seed_sequence, np.random.SeedSequence)
+        if seed_sequence.spawn_key == (2,):
+            raise ValueError("no stance for this seed")
+        return list(inner(robot, motion, n, rng))
+
+    broken = Sampler(broken_on_shard_2, standin.shard_seeds, standin.name)
+    settings = GenerationSettings("zero_step", 30, 5, TALOS, shard_size=5)
+    with pytest.raises(ShardsFailedError) as failure:
+        generate([settings], out, sampler=broken, progress=False, max_in_flight=2)
+    message = str(failure.value)
+    assert "zero_step/part-00002.parquet: ValueError: no stance for this seed" in message
+    assert "25 of 30 samples are written and kept" in message
+    assert failure.value.shards == (
+        (out / "zero_step" / "part-00002.parquet", "ValueError: no stance for this seed"),
+    )
+    written = sorted(p.name for p in (out / "zero_step").glob("part-*.parquet"))
+    assert written == [f"part-{i:05d}.parquet" for i in (0, 1, 3, 4, 5)]
+    assert read_manifest(out / "zero_step")["totals"]["shards_done"] == 5
+
+    motion = generate([settings], out, sampler=standin, progress=False).motions[0]
+    assert motion.computed == (2,) and sorted(motion.skipped) == [0, 1, 3, 4, 5]
+    assert validate_dataset(out) == []
+
+
+def test_a_run_whose_every_shard_fails_stops_submitting(ray_session: str, tmp_path: Path) -> None:
+    standin = standin_sampler()
+
+    def broken(robot: RobotModel, motion: str, n: int, rng: np.random.Generator) -> list:
+        raise RuntimeError("this sampler is broken")
+
+    settings = GenerationSettings("zero_step", 40, 5, TALOS, shard_size=5)
+    with pytest.raises(ShardsFailedError, match="stopped submitting shards at 3") as failure:
+        generate(
+            [settings],
+            tmp_path / "out",
+            sampler=Sampler(broken, standin.shard_seeds, standin.name),
+            progress=False,
+            max_in_flight=1,
+        )
+    assert len(failure.value.shards) == FAILED_SHARDS_LIMIT
 
 
 @pytest.mark.slow
@@ -555,6 +612,14 @@ def test_a_failed_cli_generation_records_what_it_finished(ray_session: str, tmp_
     assert run.data.metrics["samples_done.zero_step"] == 0
     logged = [a.path for a in client.list_artifacts(run.info.run_id, "manifests/zero_step")]
     assert logged == [f"manifests/zero_step/{MANIFEST_NAME}"]
+    # which shards failed and why, on the run (every shard failed: the run stopped at the limit)
+    assert run.data.tags["capgen.failed_shards"] == str(FAILED_SHARDS_LIMIT)
+    failed = Path(
+        mlflow.artifacts.download_artifacts(
+            run_id=run.info.run_id, artifact_path="failed_shards.txt", tracking_uri=uri
+        )
+    ).read_text()
+    assert "zero_step/part-00000.parquet: RuntimeError: this sampler is broken" in failed
 
 
 def test_max_in_flight_below_one_is_refused(ray_session: str, tmp_path: Path) -> None:
@@ -629,6 +694,28 @@ def test_validate_names_the_bad_shard_and_repair_regenerates_only_it(
         timeout=120,
     )
     assert ok.returncode == 0 and ok.stdout.startswith("OK ")
+
+
+def test_a_motion_missing_from_a_motion_all_dataset_is_named(
+    ray_session: str, tmp_path: Path
+) -> None:
+    """A ``motion=all`` dataset with a motion folder gone: validate names each missing motion
+    with the fix (a repair cannot regenerate a folder without its manifest and says so)."""
+    out = tmp_path / "data"
+    extra = {"generate_config": {"motion": "all", "samples": 10, "seed": 3}}
+    generate([_settings()], out, sampler=standin_sampler(), progress=False, manifest_extra=extra)
+    missing = [m for m in MOTIONS if m != "zero_step"]
+    problems = validate_dataset(out)
+    assert [p.file for p in problems] == [out / m / MANIFEST_NAME for m in missing]
+    assert all("records a motion=all generation" in p.reason for p in problems)
+    assert "rerun that cap-generate motion=all command" in problems[0].reason
+    # a dataset of one motion, or a single motion folder, is not held to the four
+    assert validate_dataset(out / "zero_step") == []
+    tracking = MlflowConfig(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    repair_cfg = ValidateConfig(out=str(out), repair=True, progress=False, mlflow=tracking)
+    with pytest.raises(GenerationError, match=r"cannot repair .*one_step_foot.*: missing: "):
+        validate_cli.run(repair_cfg, sampler=standin_sampler())
+    assert validate_dataset(out) == problems  # nothing deleted
 
 
 @pytest.mark.slow

@@ -42,6 +42,7 @@ from capgen.generation import (
     GenerationSummary,
     MotionSummary,
     Sampler,
+    ShardsFailedError,
     config_hash,
     default_featuriser,
     default_sampler,
@@ -189,8 +190,8 @@ def _run_locked(
                     manifest_extra={"generate_config": _plain_config(cfg)},
                     lock=False,
                 )
-            except BaseException:
-                _log_partial(Path(cfg.out), settings, sampler, featuriser)
+            except BaseException as e:
+                _log_partial(Path(cfg.out), settings, sampler, featuriser, e)
                 raise
             log_generation_summary(summary)
     finally:
@@ -280,12 +281,14 @@ def _log_partial(
     settings: list[GenerationSettings],
     sampler: Sampler | None,
     featuriser: Featuriser | None,
+    error: BaseException,
 ) -> None:
     """What a failed or interrupted generation finished, on its (then FAILED) run: each
     motion's manifest as written at the failure (the shards it lists are kept and a rerun
     resumes from them) and its rows done; a manifest of another config (the run was refused
-    that folder) is not this run's and is left out. Best effort: the run's own error matters
-    more."""
+    that folder) is not this run's and is left out; the shards that failed and why
+    (``failed_shards.txt``, tag ``capgen.failed_shards``). Best effort: the run's own error
+    matters more."""
     sampler = sampler or default_sampler()
     featuriser = featuriser or default_featuriser()
     for s in settings:
@@ -303,6 +306,9 @@ def _log_partial(
             warnings.warn(f"{path}: not logged to MLflow ({e})", RuntimeWarning, stacklevel=2)
     with contextlib.suppress(Exception):
         mlflow.set_tag("capgen.ended_early", "true")
+        if isinstance(error, ShardsFailedError):
+            mlflow.set_tag("capgen.failed_shards", str(len(error.shards)))
+            mlflow.log_text(str(error), "failed_shards.txt")
 
 
 def _log_motion(motion: MotionSummary) -> None:
