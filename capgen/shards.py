@@ -35,7 +35,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from capgen.capture.labeler import CaptureResult
-from capgen.capture.problem import CaptureMotion, CaptureProblem
+from capgen.capture.problem import MOTIONS, CaptureMotion, CaptureProblem
 from capgen.errors import CapgenError
 
 #: Version of the shard layout (columns other than the features, metadata keys, manifest).
@@ -221,7 +221,7 @@ def write_shard_atomic(table: pa.Table, path: Path) -> ShardFile:
     ``path``, then the folder fsynced. Re-running with the same table is harmless, so a task
     that Ray retries is idempotent.
     """
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_dirs_durable(path.parent)
     tmp = path.with_name(f"{TMP_PREFIX}{path.stem}-{uuid.uuid4().hex}{path.suffix}")
     try:
         with tmp.open("wb") as stream:
@@ -237,7 +237,7 @@ def write_shard_atomic(table: pa.Table, path: Path) -> ShardFile:
 
 def write_json_atomic(data: Mapping[str, Any], path: Path) -> None:
     """JSON file written like :func:`write_shard_atomic` (temporary name, fsync, rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_dirs_durable(path.parent)
     tmp = path.with_name(f"{TMP_PREFIX}{path.name}-{uuid.uuid4().hex}")
     try:
         with tmp.open("w") as stream:
@@ -249,6 +249,20 @@ def write_json_atomic(data: Mapping[str, Any], path: Path) -> None:
     finally:
         tmp.unlink(missing_ok=True)
     _fsync_dir(path.parent)
+
+
+def make_dirs_durable(folder: Path) -> None:
+    """``folder.mkdir(parents=True, exist_ok=True)``, and each folder it creates is fsynced
+    into its parent, so that a machine that goes down right after keeps the folder (and the
+    shards fsynced into it) instead of an orphaned directory entry."""
+    missing: list[Path] = []
+    for candidate in (folder, *folder.parents):
+        if candidate.is_dir():
+            break
+        missing.append(candidate)
+    folder.mkdir(parents=True, exist_ok=True)
+    for created in reversed(missing):
+        _fsync_dir(created.parent)
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -396,7 +410,8 @@ def validate_dataset(root: Path) -> list[Problem]:
     version, hold exactly its ``sample_id``s (so its row count matches the manifest) and
     the manifest's SHA-256; no ``part-*`` file may be missing from or extra to the manifest,
     and no ``sample_id`` may appear twice, across motions included. A subfolder of a dataset
-    folder with ``part-*`` files but no manifest is a problem too.
+    folder with ``part-*`` files but no manifest is a problem too, and so is a missing motion
+    of a dataset generated with ``motion=all`` (its manifests say so).
     """
     root = Path(root)
     if not root.is_dir():
@@ -417,7 +432,32 @@ def validate_dataset(root: Path) -> list[Problem]:
                         "that made them (it rewrites the manifest and keeps valid shards)",
                     )
                 )
+        problems += _missing_motions(root, folders)
     return problems
+
+
+def _missing_motions(root: Path, folders: Sequence[Path]) -> list[Problem]:
+    """A problem for each motion absent from a dataset that a ``motion=all`` generation
+    wrote (each of its manifests records the command's ``generate_config``)."""
+    made_by_all = []
+    for folder in folders:
+        with contextlib.suppress(ShardError, OSError, ValueError):
+            config = read_manifest(folder).get("generate_config") or {}
+            if isinstance(config, Mapping) and config.get("motion") == "all":
+                made_by_all.append(folder)
+    if not made_by_all:
+        return []
+    present = {folder.name for folder in folders}
+    return [
+        Problem(
+            root / motion / MANIFEST_NAME,
+            f"missing: {made_by_all[0] / MANIFEST_NAME} records a motion=all generation, which "
+            f"writes all of {list(MOTIONS)}; rerun that cap-generate motion=all command (same "
+            "out, samples and seed) to label this motion, the others' shards are kept",
+        )
+        for motion in MOTIONS
+        if motion not in present
+    ]
 
 
 def _duplicates(folders: Iterable[Path]) -> list[Problem]:
@@ -447,6 +487,7 @@ __all__ = [
     "build_shard_table",
     "check_shard",
     "file_sha256",
+    "make_dirs_durable",
     "motion_dirs",
     "raw_column_names",
     "read_manifest",

@@ -13,6 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 from ray_fixtures import ray_session, standin_sampler
 
+from capgen import shards
 from capgen.capture.labeler import CaptureResult
 from capgen.capture.problem import CaptureMotion, CaptureProblem
 from capgen.generation import GenerationSettings, generate
@@ -215,3 +216,18 @@ def test_missing_or_unfinished_manifest_is_named(copy: Path, tmp_path: Path) -> 
     assert [p.reason for p in validate_dataset(empty)] == [
         f"no <motion>/{MANIFEST_NAME} below this folder"
     ]
+
+
+def test_folders_a_shard_needs_are_fsynced_into_their_parents(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each folder made for a shard is flushed into its parent (else a crash can keep the
+    fsynced shard but lose the directory entry that leads to it); existing ones are not."""
+    synced: list[Path] = []
+    real = shards._fsync_dir
+    monkeypatch.setattr(shards, "_fsync_dir", lambda folder: (synced.append(folder), real(folder)))
+    shards.make_dirs_durable(tmp_path / "data" / "zero_step")
+    assert synced == [tmp_path, tmp_path / "data"]
+    synced.clear()
+    shards.write_json_atomic({"a": 1}, tmp_path / "data" / "zero_step" / "x.json")
+    assert synced == [tmp_path / "data" / "zero_step"]  # the file's folder only
