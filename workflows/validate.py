@@ -140,7 +140,7 @@ def repair(
             try:
                 read_manifest(folder)
             except ShardError as e:
-                raise GenerationError(f"cannot repair {folder}: {e}") from e
+                raise GenerationError(f"cannot repair {problem}") from e
             by_folder.setdefault(folder, [])
         elif name.startswith("part-") and name.endswith(".parquet"):
             by_folder.setdefault(folder, []).append(problem.file)
