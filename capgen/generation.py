@@ -491,6 +491,8 @@ class _MotionPlan:
     removed: list[Path]
     records: dict[int, ShardRecord] = field(default_factory=dict)
     skipped: list[int] = field(default_factory=list)
+    #: Shards that failed in this run: index -> cause (recorded in the manifest).
+    failed: dict[int, str] = field(default_factory=dict)
 
 
 #: File in a motion folder that its writing driver holds locked (``flock``), never removed.
@@ -595,8 +597,9 @@ def generate(
     Raises:
         GenerationError: ``out_dir/<motion>`` holds a dataset of another config, or another
             process is writing it.
-        ShardsFailedError: Some shards failed (named with their causes); the others were
-            finished and their manifests list them.
+        ShardsFailedError: Some shards failed (named with their causes, also in the
+            manifests); the shards started were finished and are kept (after
+            :data:`FAILED_SHARDS_LIMIT` failures no more are started).
     """
     if not ray.is_initialized():
         raise GenerationError("generate: Ray is not initialised; call ray.init(...) first")
@@ -685,9 +688,12 @@ def _prepare(
         path = motion_dir / spec.file_name
         if shards.check_shard(path, columns, spec.ids, digest) is None:
             old = previous.get(spec.index, {})
-            plan.records[spec.index] = _record_of(
-                path, spec.index, old.get("node_id"), None, old.get("cpu_model")
-            )
+            record = _record_of(path, spec.index, old.get("node_id"), None, old.get("cpu_model"))
+            if old.get("sha256") not in (None, record.sha256):
+                # whole and of this config, but not the file the manifest recorded (changed
+                # on disk since): relabelled, not adopted under a new hash
+                continue
+            plan.records[spec.index] = record
             plan.skipped.append(spec.index)
     # complete already when every shard is there: a later motion of the same run that fails
     # must not leave this one flagged unfinished
@@ -762,6 +768,7 @@ def _run(
     in_flight: dict[ray.ObjectRef, tuple[_MotionPlan, ShardSpec]] = {}
     computed = 0
     failed: list[_FailedShard] = []
+    never_started = 0
     written_at: dict[int, float] = {}
     bar = tqdm(
         total=total,
@@ -789,9 +796,15 @@ def _run(
                     # one shard's failure (an exception in the sampler, featuriser or writer,
                     # or a worker that died more than MAX_RETRIES times) must not throw away
                     # the shards still running nor stop the others: finish them, then report
-                    failed.append(_FailedShard(plan.motion_dir, spec, _cause(e)))
-                    if len(failed) >= FAILED_SHARDS_LIMIT:
+                    failure = _FailedShard(plan.motion_dir, spec, _cause(e))
+                    failed.append(failure)
+                    plan.failed[spec.index] = failure.cause
+                    tqdm.write(f"shard failed: {failure}", file=sys.stderr)
+                    if len(failed) >= FAILED_SHARDS_LIMIT and todo:
+                        never_started = len(todo)
                         todo.clear()
+                    write_manifest(plan)
+                    written_at[id(plan)] = time.monotonic()
                     continue
                 plan.records[spec.index] = record
                 computed += record.rows
@@ -801,6 +814,10 @@ def _run(
                 if now - written_at.get(id(plan), -np.inf) >= manifest_every_s:
                     write_manifest(plan)
                     written_at[id(plan)] = now
+    except BaseException as e:
+        if failed:  # a Ctrl-C or another error must not hide the shards that failed before
+            e.add_note(_failure_report(failed, done_rows + computed, total, never_started))
+        raise
     finally:
         bar.close()
         for ref in in_flight:
@@ -811,7 +828,10 @@ def _run(
             with contextlib.suppress(Exception):
                 ray.wait(list(in_flight), num_returns=len(in_flight), timeout=CANCEL_WAIT_S)
     if failed:
-        raise ShardsFailedError(failed, done_rows + computed, total)
+        raise ShardsFailedError(
+            _failure_report(failed, done_rows + computed, total, never_started),
+            tuple((f.motion_dir / f.spec.file_name, f.cause) for f in failed),
+        )
     return computed
 
 
@@ -821,35 +841,59 @@ class _FailedShard:
     spec: ShardSpec
     cause: str
 
+    def __str__(self) -> str:
+        return f"{self.motion_dir.name}/{self.spec.file_name}: {self.cause}"
+
 
 def _cause(error: BaseException) -> str:
     """``Type: message`` of what failed in a task (the task's own exception, not Ray's
-    wrapper with its traceback)."""
+    wrapper with its traceback; a Ray error without one, e.g. a worker that kept dying,
+    is itself the cause)."""
     cause = getattr(error, "cause", None)
     inner = cause if isinstance(cause, BaseException) else error
     first_line = (str(inner).strip().splitlines() or [""])[0]
     return f"{type(inner).__name__}: {first_line}"
 
 
+#: Failed shards a report lists one by one (a cluster may have many in flight).
+_LISTED_FAILURES = 10
+
+
+def _failure_report(
+    failed: Sequence[_FailedShard], done: int, total: int, never_started: int
+) -> str:
+    """What failed, what is kept and what to do (the message of :class:`ShardsFailedError`)."""
+    lines = [f"  {f}" for f in failed[:_LISTED_FAILURES]]
+    if len(failed) > _LISTED_FAILURES:
+        lines.append(f"  ... and {len(failed) - _LISTED_FAILURES} more (in the manifests)")
+    stopped = (
+        f" ({never_started} more shards were not started: the run stops submitting at "
+        f"{FAILED_SHARDS_LIMIT} failures)"
+        if never_started
+        else ""
+    )
+    return (
+        f"{len(failed)} shard(s) failed{stopped}; {done} of {total} samples are written and "
+        "kept:\n" + "\n".join(lines) + "\nA rerun with the same config labels only the missing "
+        "shards; an error of the sampler or featuriser comes back with the same seed, so fix "
+        "it first."
+    )
+
+
 class ShardsFailedError(GenerationError):
-    """Some shards failed; every other shard of the run was finished and kept.
+    """Some shards failed; the run finished the shards it had started and kept every shard
+    written (with :data:`FAILED_SHARDS_LIMIT` failures it started no more).
 
     Attributes:
         shards: ``(motion folder / file, cause)`` of each failed shard.
     """
 
-    def __init__(self, failed: Sequence[_FailedShard], done: int, total: int) -> None:
-        self.shards = tuple((f.motion_dir / f.spec.file_name, f.cause) for f in failed)
-        stopped = len(failed) >= FAILED_SHARDS_LIMIT
-        lines = [f"  {f.motion_dir.name}/{f.spec.file_name}: {f.cause}" for f in failed]
-        super().__init__(
-            f"{len(failed)} shard(s) failed"
-            + (f" (the run stopped submitting shards at {FAILED_SHARDS_LIMIT})" if stopped else "")
-            + f"; {done} of {total} samples are written and kept:\n"
-            + "\n".join(lines)
-            + "\nA rerun with the same config labels only the missing shards; an error of the "
-            "sampler or featuriser comes back with the same seed, so fix it first."
-        )
+    def __init__(self, message: str, shards: tuple[tuple[Path, str], ...]) -> None:
+        super().__init__(message, shards)  # both in args: the error pickles (Ray, workers)
+        self.shards = shards
+
+    def __str__(self) -> str:
+        return str(self.args[0])
 
 
 def _postfix(plans: Sequence[_MotionPlan]) -> str:
@@ -899,6 +943,8 @@ def _manifest(
         }
         if record is not None:
             entry.update(asdict(record))
+        elif spec.index in plan.failed:
+            entry["failed"] = plan.failed[spec.index]  # in the last run; a rerun redoes it
         entries.append(entry)
     done = list(plan.records.values())
     captured = sum(r.captured for r in done)
@@ -937,6 +983,7 @@ def _manifest(
 
 
 __all__ = [
+    "FAILED_SHARDS_LIMIT",
     "MAX_RETRIES",
     "WORKER_ENV",
     "Featuriser",
@@ -947,6 +994,7 @@ __all__ = [
     "Sampler",
     "ShardRecord",
     "ShardSpec",
+    "ShardsFailedError",
     "code_version",
     "config_hash",
     "default_featuriser",

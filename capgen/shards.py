@@ -62,10 +62,15 @@ class ShardError(CapgenError):
 
 @dataclass(frozen=True)
 class Problem:
-    """One thing wrong with a dataset: the file and what is wrong with it."""
+    """One thing wrong with a dataset: the file and what is wrong with it.
+
+    ``repairable`` is false where ``cap-validate repair=true`` cannot regenerate it (a
+    motion folder without a manifest: the reason says which command can).
+    """
 
     file: Path
     reason: str
+    repairable: bool = True
 
     def __str__(self) -> str:
         return f"{self.file}: {self.reason}"
@@ -370,13 +375,20 @@ def validate_motion_dir(motion_dir: Path) -> list[Problem]:
     problems: list[Problem] = []
     if not manifest.get("complete", False):
         totals = manifest.get("totals", {})
+        failed = [e for e in manifest["shards"] if isinstance(e, Mapping) and e.get("failed")]
+        failures = (
+            f"; {len(failed)} shard(s) failed in the last run (first: {failed[0].get('file')}: "
+            f"{failed[0]['failed']}), which a rerun repeats if the sampler or featuriser raised"
+            if failed
+            else ""
+        )
         problems.append(
             Problem(
                 motion_dir / MANIFEST_NAME,
                 f"incomplete: generation not finished ({totals.get('shards_done', '?')} of "
                 f"{len(manifest['shards'])} shards, {totals.get('rows', '?')} of "
-                f"{manifest.get('samples', '?')} samples done); rerun the same cap-generate "
-                "command to finish it",
+                f"{manifest.get('samples', '?')} samples done){failures}; rerun the same "
+                "cap-generate command to finish it",
             )
         )
     listed = {entry["file"] for entry in manifest["shards"]}
@@ -422,40 +434,53 @@ def validate_dataset(root: Path) -> list[Problem]:
     problems = [p for folder in folders for p in validate_motion_dir(folder)]
     problems += _duplicates(folders)
     if folders != [root]:  # a dataset folder: a motion folder without its manifest is bad too
+        orphans = []
         for folder in sorted(p for p in root.iterdir() if p.is_dir() and p not in folders):
             parts = len(list(folder.glob("part-*.parquet")))
             if parts:
+                orphans.append(folder)
                 problems.append(
                     Problem(
                         folder / MANIFEST_NAME,
                         f"missing beside {parts} part files: rerun the cap-generate command "
                         "that made them (it rewrites the manifest and keeps valid shards)",
+                        repairable=False,
                     )
                 )
-        problems += _missing_motions(root, folders)
+        problems += _missing_motions(root, folders, orphans)
     return problems
 
 
-def _missing_motions(root: Path, folders: Sequence[Path]) -> list[Problem]:
+def _missing_motions(
+    root: Path, folders: Sequence[Path], reported: Sequence[Path]
+) -> list[Problem]:
     """A problem for each motion absent from a dataset that a ``motion=all`` generation
-    wrote (each of its manifests records the command's ``generate_config``)."""
-    made_by_all = []
+    wrote (its manifests record the command's ``generate_config``, and the motions it
+    writes as ``generate_motions``); ``reported`` folders are named already."""
+    made_by_all: list[tuple[Path, Mapping[str, Any], Sequence[str]]] = []
     for folder in folders:
         with contextlib.suppress(ShardError, OSError, ValueError):
-            config = read_manifest(folder).get("generate_config") or {}
+            manifest = read_manifest(folder)
+            config = manifest.get("generate_config") or {}
             if isinstance(config, Mapping) and config.get("motion") == "all":
-                made_by_all.append(folder)
+                motions = manifest.get("generate_motions") or MOTIONS
+                made_by_all.append((folder, config, [str(m) for m in motions]))
     if not made_by_all:
         return []
-    present = {folder.name for folder in folders}
+    folder, config, motions = made_by_all[0]
+    present = {f.name for f in (*folders, *reported)}
+    command = (
+        f"cap-generate motion=all samples={config.get('samples', '?')} "
+        f"seed={config.get('seed', '?')} out={config.get('out', root)}"
+    )
     return [
         Problem(
             root / motion / MANIFEST_NAME,
-            f"missing: {made_by_all[0] / MANIFEST_NAME} records a motion=all generation, which "
-            f"writes all of {list(MOTIONS)}; rerun that cap-generate motion=all command (same "
-            "out, samples and seed) to label this motion, the others' shards are kept",
+            f"missing: {folder / MANIFEST_NAME} records a motion=all generation of {motions}; "
+            f"rerun `{command}` to label this motion (the others' shards are kept)",
+            repairable=False,
         )
-        for motion in MOTIONS
+        for motion in motions
         if motion not in present
     ]
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import io
 import json
 import os
+import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -26,6 +28,7 @@ import pyarrow as pa
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 import pytest
+import ray
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
@@ -226,13 +229,62 @@ def test_a_failing_shard_lets_the_others_finish_and_is_named(
     assert failure.value.shards == (
         (out / "zero_step" / "part-00002.parquet", "ValueError: no stance for this seed"),
     )
+    assert "not started" not in message  # a single failure stops nothing
     written = sorted(p.name for p in (out / "zero_step").glob("part-*.parquet"))
     assert written == [f"part-{i:05d}.parquet" for i in (0, 1, 3, 4, 5)]
-    assert read_manifest(out / "zero_step")["totals"]["shards_done"] == 5
+    manifest = read_manifest(out / "zero_step")
+    assert manifest["totals"]["shards_done"] == 5
+    assert [e.get("failed") for e in manifest["shards"]] == [
+        None,
+        None,
+        "ValueError: no stance for this seed",
+        None,
+        None,
+        None,
+    ]
+    (reason,) = [p.reason for p in validate_dataset(out) if p.file.name == MANIFEST_NAME]
+    assert "1 shard(s) failed in the last run (first: part-00002.parquet: ValueError" in reason
 
     motion = generate([settings], out, sampler=standin, progress=False).motions[0]
     assert motion.computed == (2,) and sorted(motion.skipped) == [0, 1, 3, 4, 5]
     assert validate_dataset(out) == []
+
+
+def test_a_shard_changed_since_its_manifest_is_relabelled_not_adopted(
+    ray_session: str, tmp_path: Path
+) -> None:
+    """A shard that still opens, with its ids and config, but is not the file the manifest
+    recorded (edited or rotted on disk): a rerun labels it again instead of keeping it
+    under a new hash."""
+    out = tmp_path / "out"
+    generate([_settings()], out, sampler=standin_sampler(), progress=False)
+    path = out / "zero_step" / "part-00001.parquet"
+    table = pq.read_table(path)
+    values = table.column("captured").to_pylist()
+    flipped = pa.array([not values[0], *values[1:]], type=pa.bool_())
+    pq.write_table(
+        table.set_column(
+            table.schema.get_field_index("captured"), "captured", flipped
+        ).replace_schema_metadata(table.schema.metadata),
+        path,
+    )
+    assert "sha256" in str(validate_dataset(out))
+    motion = generate([_settings()], out, sampler=standin_sampler(), progress=False).motions[0]
+    assert motion.computed == (1,)
+    assert pq.read_table(path).column("captured").equals(table.column("captured"))
+    assert validate_dataset(out) == []
+
+
+def test_the_cause_of_a_failed_task_is_its_own_exception() -> None:
+    from capgen.generation import _cause
+
+    wrapped = ray.exceptions.RayTaskError("run_shard", "Traceback ...", ValueError("bad\nmore"))
+    assert _cause(wrapped) == "ValueError: bad"
+    crashed = ray.exceptions.WorkerCrashedError()
+    assert _cause(crashed).startswith("WorkerCrashedError: ")
+    error = ShardsFailedError("2 shard(s) failed", ((Path("a/part-00000.parquet"), "X: y"),))
+    again = pickle.loads(pickle.dumps(error))
+    assert str(again) == "2 shard(s) failed" and again.shards == error.shards
 
 
 def test_a_run_whose_every_shard_fails_stops_submitting(ray_session: str, tmp_path: Path) -> None:
@@ -242,7 +294,7 @@ def test_a_run_whose_every_shard_fails_stops_submitting(ray_session: str, tmp_pa
         raise RuntimeError("this sampler is broken")
 
     settings = GenerationSettings("zero_step", 40, 5, TALOS, shard_size=5)
-    with pytest.raises(ShardsFailedError, match="stopped submitting shards at 3") as failure:
+    with pytest.raises(ShardsFailedError, match=r"\(5 more shards were not started") as failure:
         generate(
             [settings],
             tmp_path / "out",
@@ -603,7 +655,7 @@ def test_a_failed_cli_generation_records_what_it_finished(ray_session: str, tmp_
 
     with pytest.raises(Exception, match="this sampler is broken"):
         generate_cli.run(
-            _cli_config(tmp_path / "data", uri),
+            _cli_config(tmp_path / "data", uri, samples=24, max_in_flight=1),
             sampler=Sampler(broken, standin.shard_seeds, standin.name),
         )
     client = mlflow.MlflowClient(uri)
@@ -612,7 +664,7 @@ def test_a_failed_cli_generation_records_what_it_finished(ray_session: str, tmp_
     assert run.data.metrics["samples_done.zero_step"] == 0
     logged = [a.path for a in client.list_artifacts(run.info.run_id, "manifests/zero_step")]
     assert logged == [f"manifests/zero_step/{MANIFEST_NAME}"]
-    # which shards failed and why, on the run (every shard failed: the run stopped at the limit)
+    # which shards failed and why, on the run (the run stopped at the limit: 3 of 6 shards)
     assert run.data.tags["capgen.failed_shards"] == str(FAILED_SHARDS_LIMIT)
     failed = Path(
         mlflow.artifacts.download_artifacts(
@@ -620,6 +672,7 @@ def test_a_failed_cli_generation_records_what_it_finished(ray_session: str, tmp_
         )
     ).read_text()
     assert "zero_step/part-00000.parquet: RuntimeError: this sampler is broken" in failed
+    assert "(3 more shards were not started: the run stops submitting at 3 failures)" in failed
 
 
 def test_max_in_flight_below_one_is_refused(ray_session: str, tmp_path: Path) -> None:
@@ -702,20 +755,36 @@ def test_a_motion_missing_from_a_motion_all_dataset_is_named(
     """A ``motion=all`` dataset with a motion folder gone: validate names each missing motion
     with the fix (a repair cannot regenerate a folder without its manifest and says so)."""
     out = tmp_path / "data"
-    extra = {"generate_config": {"motion": "all", "samples": 10, "seed": 3}}
-    generate([_settings()], out, sampler=standin_sampler(), progress=False, manifest_extra=extra)
+    # what cap-generate motion=all writes, with the zero-step folder's shards only
+    cfg = _cli_config(out, "unused", motion="all", samples=10, seed=3, shard_size=5)
+    extra = {"generate_config": generate_cli._plain_config(cfg), "generate_motions": MOTIONS}
+    (zero_step,) = generate_cli.generation_settings(replace(cfg, motion="zero_step"))
+    generate([zero_step], out, sampler=standin_sampler(), progress=False, manifest_extra=extra)
     missing = [m for m in MOTIONS if m != "zero_step"]
     problems = validate_dataset(out)
     assert [p.file for p in problems] == [out / m / MANIFEST_NAME for m in missing]
     assert all("records a motion=all generation" in p.reason for p in problems)
-    assert "rerun that cap-generate motion=all command" in problems[0].reason
     # a dataset of one motion, or a single motion folder, is not held to the four
     assert validate_dataset(out / "zero_step") == []
+    assert "rerun `cap-generate motion=all samples=10 seed=3 out=" in problems[0].reason
+    # a repair leaves them to that command and still repairs what it can (a truncated shard)
+    bad = out / "zero_step" / "part-00001.parquet"
+    bad.write_bytes(bad.read_bytes()[:100])
     tracking = MlflowConfig(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     repair_cfg = ValidateConfig(out=str(out), repair=True, progress=False, mlflow=tracking)
-    with pytest.raises(GenerationError, match=r"cannot repair .*one_step_foot.*: missing: "):
-        validate_cli.run(repair_cfg, sampler=standin_sampler())
-    assert validate_dataset(out) == problems  # nothing deleted
+    log = io.StringIO()
+    assert validate_cli.run(repair_cfg, sampler=standin_sampler(), stream=log) == problems
+    assert "repaired: regenerated 1 shards" in log.getvalue()
+    assert log.getvalue().count("STILL BAD") == len(missing)
+    # a motion folder with part files but no manifest is named once, not also as missing
+    orphan = out / "one_step_foot"
+    orphan.mkdir()
+    shutil.copy(bad, orphan / "part-00000.parquet")
+    reasons = {p.file: p.reason for p in validate_dataset(out)}
+    assert len(reasons) == len(missing)
+    assert reasons[orphan / MANIFEST_NAME].startswith("missing beside 1 part files")
+    with pytest.raises(GenerationError, match=r"cannot repair .*one_step_foot.*: missing beside"):
+        validate_cli.repair(validate_dataset(out), sampler=standin_sampler())
 
 
 @pytest.mark.slow

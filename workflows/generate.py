@@ -187,7 +187,10 @@ def _run_locked(
                     featuriser=featuriser,
                     max_in_flight=cfg.max_in_flight,
                     progress=cfg.progress,
-                    manifest_extra={"generate_config": _plain_config(cfg)},
+                    manifest_extra={
+                        "generate_config": _plain_config(cfg),
+                        "generate_motions": [s.motion for s in settings],
+                    },
                     lock=False,
                 )
             except BaseException as e:

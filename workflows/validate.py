@@ -172,7 +172,9 @@ def repair(
                 f"manifest records {manifest.get('config_hash')} (the labeler's settings or "
                 "code changed); generate the dataset anew into another out"
             )
-        plans.append((folder, settings, manifest.get("generate_config")))
+        keys = ("generate_config", "generate_motions")  # what cap-generate wrote beside
+        extra: dict[str, Any] = {k: manifest[k] for k in keys if k in manifest}
+        plans.append((folder, settings, extra))
     summaries = []
     with folder_locks(root, [f.name for f in folders]) if lock else contextlib.nullcontext():
         for folder, settings, extra in plans:  # each folder with its own config
@@ -185,7 +187,7 @@ def repair(
                     sampler=sampler,
                     featuriser=featuriser,
                     progress=progress,
-                    manifest_extra={"generate_config": extra},
+                    manifest_extra=extra,
                     lock=False,
                 )
             )
@@ -215,8 +217,11 @@ def run(
         problems = validate_dataset(out)
         for problem in problems:
             print(f"BAD {problem}", file=log)
-        if problems and cfg.repair:
-            summary = _tracked_repair(cfg, problems, sampler, featuriser)
+        repairable = [p for p in problems if p.repairable]
+        if repairable and cfg.repair:
+            # what a repair cannot regenerate (a motion folder without a manifest) is left
+            # for the command its reason names, and reported below as still bad
+            summary = _tracked_repair(cfg, repairable, sampler, featuriser)
             redone = sum(len(m.computed) for m in summary.motions)
             print(f"repaired: regenerated {redone} shards", file=log)
             problems = validate_dataset(out)
