@@ -837,6 +837,8 @@ def _run(
 
 @dataclass(frozen=True)
 class _FailedShard:
+    """A shard task that failed: where it belonged, which shard, and why."""
+
     motion_dir: Path
     spec: ShardSpec
     cause: str
