@@ -97,3 +97,32 @@ def test_shipped_zero_step_model_knows_standing_from_falling() -> None:
     mirrored = _zero_step([0.0, -1.0 * m, 0.0], stance="right")
     pm = model.predict_proba(problem_features([far_side, mirrored]))
     assert np.isclose(pm[0], pm[1], atol=1e-9)
+
+
+def _foot_step(push_kgmps: list[float], capture_xy_m: tuple[float, float]) -> CaptureProblem:
+    """Standing on the left foot, CoM above it, stepping with the right foot to a flat
+    ``capture_xy_m`` (the labeler's known-answer case in tests/capture/test_labeler_physics.py)."""
+    return CaptureProblem.from_dict(
+        {
+            "motion": "one_step_foot",
+            "stance_foot": "left",
+            "stance_foot_pose": [0.0, 0.085, 0.0, 0.0, 0.0, 0.0],
+            "com_position": [0.0, 0.085, 0.86],
+            "linear_momentum": push_kgmps,
+            "capture_pose": [*capture_xy_m, 0.0, 0.0, 0.0, 0.0],
+        }
+    )
+
+
+@pytest.mark.skipif(not (MODELS / "one_step_foot" / "MLmodel").is_file(), reason="not shipped")
+def test_shipped_foot_model_steps_along_a_push_not_against_it() -> None:
+    """A push to the right that no zero-step capture stops (labeler: not captured) is
+    caught by a right step along it (labeler: captured), not by a step to the left of the
+    standing foot (labeler: not captured); its mirror image gets the same probability."""
+    model = CapturabilityModel.load(str(MODELS / "one_step_foot"))
+    push = [0.0, -0.5 * TALOS_MASS, 0.0]
+    along, against = _foot_step(push, (0.0, -0.25)), _foot_step(push, (0.0, 0.40))
+    p = model.predict_proba(problem_features([along, against]))
+    assert p[0] > 0.9 and p[1] < 0.1
+    pm = model.predict_proba(problem_features([along, along.mirrored()]))
+    assert np.isclose(pm[0], pm[1], atol=1e-9)
