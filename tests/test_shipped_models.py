@@ -64,7 +64,10 @@ def test_shipped_model_carries_its_metrics_and_schema(folder: Path) -> None:
     assert shipped.motion == folder.name
     metrics = json.loads((folder / "metrics.json").read_text())["metrics"]
     assert 0.9 <= metrics["test_accuracy"] <= 1.0
-    assert metrics["test_n"] >= 5000  # the separately seeded paper-scale test set
+    # the separately seeded paper-scale test set: 5,000 samples, of which the few the
+    # labeler left undecided (captured null) are not scored
+    assert metrics["test_n"] + metrics.get("test_rows_dropped_null", 0) >= 5000
+    assert metrics.get("test_rows_dropped_null", 0) <= 0.01 * metrics["test_n"]
     uris = [v for v in shipped.params.values() if "://" in v]
     assert all("@" not in v for v in uris)  # no user:password@ in files that go into git
 

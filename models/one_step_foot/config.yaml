@@ -1,0 +1,34 @@
+# Parameters of MLflow run f273b4b7d01a4725b548a3466c9e9c07, nested at the dots and typed
+# (as logged, strings, in params.json).
+accuracy_floor: 0.9
+batch_size: 256
+calibrate: true
+data: /work/data/capture-v7/train
+dropout: 0.1
+ensemble: 1
+hidden:
+- 256
+- 256
+- 256
+learning_rate: 5.0e-05
+max_epochs: 200
+min_test_samples: 5000
+mlflow:
+  experiment: captrain
+  run_name: null
+  tracking_uri: sqlite:////work/data/capture-v7/mlflow.db
+model:
+  hidden_units: null
+motion: one_step_foot
+num_threads: 1
+patience: 30
+reason_targets: true
+register: true
+seed: 0
+test_data: /work/data/capture-v7/test
+threshold: 0.5
+touchdown_targets: true
+train:
+  lr: null
+train_fraction: 1.0
+val_fraction: 0.2
