@@ -815,7 +815,8 @@ def _run(
                     write_manifest(plan)
                     written_at[id(plan)] = now
     except BaseException as e:
-        if failed:  # a Ctrl-C or another error must not hide the shards that failed before
+        if failed and hasattr(e, "add_note"):  # Python >= 3.11; a Ctrl-C or another error
+            # must not hide the shards that failed before it
             e.add_note(_failure_report(failed, done_rows + computed, total, never_started))
         raise
     finally:
