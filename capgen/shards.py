@@ -457,17 +457,18 @@ def _missing_motions(
     """A problem for each motion absent from a dataset that a ``motion=all`` generation
     wrote (its manifests record the command's ``generate_config``, and the motions it
     writes as ``generate_motions``); ``reported`` folders are named already."""
-    made_by_all: list[tuple[Path, Mapping[str, Any], Sequence[str]]] = []
-    for folder in folders:
+    made_by_all: tuple[Path, Mapping[str, Any], list[str]] | None = None
+    for folder in folders:  # the first manifest that says so is enough
         with contextlib.suppress(ShardError, OSError, ValueError):
             manifest = read_manifest(folder)
             config = manifest.get("generate_config") or {}
             if isinstance(config, Mapping) and config.get("motion") == "all":
                 motions = manifest.get("generate_motions") or MOTIONS
-                made_by_all.append((folder, config, [str(m) for m in motions]))
-    if not made_by_all:
+                made_by_all = (folder, config, [str(m) for m in motions])
+                break
+    if made_by_all is None:
         return []
-    folder, config, motions = made_by_all[0]
+    folder, config, motions = made_by_all
     present = {f.name for f in (*folders, *reported)}
     command = (
         f"cap-generate motion=all samples={config.get('samples', '?')} "
