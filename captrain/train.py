@@ -66,6 +66,11 @@ class TrainSettings:
         touchdown_targets: For a one-step motion, also learn "captured with a touch-down at
             or before t" for the labeler's earlier touch-down times (see the module doc).
         reason_targets: Also learn the labeler's reason (see the module doc).
+        lr_plateau_patience: Epochs without a better validation loss before the step size
+            is multiplied by ``lr_plateau_factor`` (``ReduceLROnPlateau``); 0: a constant
+            step size (the paper). It should be below ``patience``, else early stopping
+            ends the member first.
+        lr_plateau_factor: Factor of each such reduction, in (0, 1).
     """
 
     hidden: tuple[int, ...] = (256, 256, 256)
@@ -82,6 +87,8 @@ class TrainSettings:
     seed: int = 0
     touchdown_targets: bool = True
     reason_targets: bool = True
+    lr_plateau_patience: int = 0
+    lr_plateau_factor: float = 0.2
 
     def __post_init__(self) -> None:
         _check_positive_ints(
@@ -106,6 +113,16 @@ class TrainSettings:
             raise ValueError(
                 f"train_fraction: {self.train_fraction} is not in (0, 1]; give the share of "
                 "the dataset to train on, e.g. train_fraction=0.3 (1: all of it)"
+            )
+        if self.lr_plateau_patience < 0:
+            raise ValueError(
+                f"lr_plateau_patience: {self.lr_plateau_patience} is negative; give epochs, "
+                "e.g. lr_plateau_patience=5 (0: a constant learning rate)"
+            )
+        if not 0.0 < self.lr_plateau_factor < 1.0:
+            raise ValueError(
+                f"lr_plateau_factor: {self.lr_plateau_factor} is not in (0, 1); e.g. "
+                "lr_plateau_factor=0.2"
             )
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(
@@ -145,6 +162,7 @@ class EpochLog:
     train_accuracy: float
     val_loss: float
     val_accuracy: float
+    learning_rate: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -352,13 +370,25 @@ def _fit_member(
                 layer.reset_parameters()
         generator = torch.Generator().manual_seed(settings.seed + k)
         optimiser = torch.optim.Adam(member.parameters(), lr=settings.learning_rate)
+        schedule = (
+            torch.optim.lr_scheduler.ReduceLROnPlateau(
+                optimiser,
+                factor=settings.lr_plateau_factor,
+                patience=settings.lr_plateau_patience,
+            )
+            if settings.lr_plateau_patience > 0
+            else None
+        )
         best = (float("inf"), 0, {n: t.clone() for n, t in member.state_dict().items()})
         for epoch in range(1, settings.max_epochs + 1):
+            lr = float(optimiser.param_groups[0]["lr"])
             train_loss, train_acc = _epoch(
                 member, optimiser, z_train, y_train, r_train, settings, generator
             )
             val_loss, val_acc = _evaluate(member, z_val, y_val)
-            log = EpochLog(k, epoch, train_loss, train_acc, val_loss, val_acc)
+            if schedule is not None:
+                schedule.step(val_loss)
+            log = EpochLog(k, epoch, train_loss, train_acc, val_loss, val_acc, lr)
             history.append(log)
             if on_epoch is not None:
                 on_epoch(log)

@@ -10,6 +10,7 @@ temporary folder.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -354,6 +355,8 @@ def test_bad_training_settings_are_refused_naming_the_field(
         ({"dropout": 1.0}, r"dropout: 1\.0 is not in \[0, 1\)"),
         ({"learning_rate": 0.0}, r"learning_rate: 0\.0 is not a positive number"),
         ({"threshold": 1.0}, r"threshold: 1\.0 is not a probability"),
+        ({"lr_plateau_patience": -1}, r"lr_plateau_patience: -1 is negative"),
+        ({"lr_plateau_factor": 1.0}, r"lr_plateau_factor: 1\.0 is not in \(0, 1\)"),
     ):
         with pytest.raises(ValueError, match=message):
             TrainSettings(**field_value)  # type: ignore[arg-type]
@@ -410,6 +413,33 @@ def test_learns_a_known_rule_and_leaves_global_rng_alone(datasets: tuple[Path, P
     p = result.classifier.predict_proba(test.features)
     assert np.all((p >= 0.0) & (p <= 1.0))
     assert np.allclose(p, result.test_probabilities)
+
+
+def test_plateau_schedule_cuts_the_step_after_epochs_without_progress(
+    datasets: tuple[Path, Path],
+) -> None:
+    """Every epoch logs the step size it trained with; with ``lr_plateau_patience`` it is
+    cut by the factor after that many epochs without a better validation loss (and only
+    then), and without it stays the configured one."""
+    data, test = (load_motion(d, "zero_step") for d in datasets)
+    constant = train(replace(FAST, max_epochs=12, patience=12), data, test)
+    assert {e.learning_rate for e in constant.history} == {FAST.learning_rate}
+    settings = replace(
+        FAST, max_epochs=40, patience=40, lr_plateau_patience=1, lr_plateau_factor=0.5
+    )
+    history = train(settings, data, test).history
+    rates = [e.learning_rate for e in history]
+    assert rates[0] == FAST.learning_rate and min(rates) < FAST.learning_rate
+    best = math.inf
+    since_best = 0
+    for before, after, log in zip(rates, rates[1:], history, strict=False):
+        if log.val_loss < best * (1 - 1e-4):  # ReduceLROnPlateau's default "better"
+            best, since_best = log.val_loss, 0
+        else:
+            since_best += 1
+        assert after == pytest.approx(before * (0.5 if since_best > 1 else 1.0))
+        if since_best > 1:
+            since_best = 0  # ReduceLROnPlateau restarts its count after a cut
 
 
 def test_seeded_training_repeats_and_ensemble_averages(datasets: tuple[Path, Path]) -> None:

@@ -257,6 +257,9 @@ class TrainConfig:
             (:mod:`captrain.train`).
         reason_targets: Also learn the labeler's reason (captured or which check failed) as
             an auxiliary softmax output (:mod:`captrain.train`).
+        lr_plateau_patience: Epochs without a better validation loss before the learning
+            rate is multiplied by ``lr_plateau_factor``; 0: constant (the paper) [-].
+        lr_plateau_factor: Factor of each learning-rate reduction, in (0, 1) [-].
         num_threads: ``torch.set_num_threads`` during the job (restored after) [-].
         register: Register the model as ``capturability-<motion>`` and apply the champion
             rule.
@@ -286,6 +289,8 @@ class TrainConfig:
     seed: int = 0
     touchdown_targets: bool = True
     reason_targets: bool = True
+    lr_plateau_patience: int = 0
+    lr_plateau_factor: float = 0.2
     num_threads: int = 1
     register: bool = True
     accuracy_floor: float = 0.9

@@ -99,6 +99,8 @@ def settings_of(cfg: TrainConfig) -> TrainSettings:
         seed=cfg.seed,
         touchdown_targets=cfg.touchdown_targets,
         reason_targets=cfg.reason_targets,
+        lr_plateau_patience=cfg.lr_plateau_patience,
+        lr_plateau_factor=cfg.lr_plateau_factor,
     )
 
 
@@ -296,6 +298,7 @@ def _epoch_logger(ensemble: int, motion: str) -> Any:
                 f"train_accuracy{suffix}": e.train_accuracy,
                 f"val_loss{suffix}": e.val_loss,
                 f"val_accuracy{suffix}": e.val_accuracy,
+                f"learning_rate{suffix}": e.learning_rate,
             },
             step=e.epoch,
         )
