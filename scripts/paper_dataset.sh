@@ -39,18 +39,20 @@ make -C "$code" venv >/dev/null
 py="$code/.venv/bin/python"
 tracking="sqlite:///$root/mlflow.db"
 # Each motion's test set before its training set. The one-step foot first (the planner's main
-# option; a zero-step model is already shipped), then the palms' test sets, then zero-step
-# (about an hour and a half), then the palms' training sets. A machine that comes back without
-# the data folder (it has happened) costs least in this order.
+# option; a zero-step model is already shipped), then the palms' and zero-step's test sets,
+# then the palms' training sets (about 10 h each; their models wait for them), and last the
+# zero-step training set (about 2 h; its shipped model was trained on the same samples before
+# the machine lost them). A machine that comes back without the data folder (it has happened)
+# costs least in this order.
 steps=(
   "test one_step_foot 1000 5000"
   "train one_step_foot 0 100000"
   "test one_step_palm_same 1000 5000"
   "test one_step_palm_opposite 1000 5000"
   "test zero_step 1000 5000"
-  "train zero_step 0 100000"
   "train one_step_palm_same 0 100000"
   "train one_step_palm_opposite 0 100000"
+  "train zero_step 0 100000"
 )
 cd "$root"
 for step in "${steps[@]}"; do
