@@ -1,14 +1,14 @@
 """Speed of the capturability classifier for the planner, on one core.
 
-    .venv/bin/python benchmarks/inference.py --json [--hidden 128,128,128]
+    .venv/bin/python benchmarks/inference.py --json [--hidden 128,128,128] [--ensemble 3]
     .venv/bin/python benchmarks/inference.py --json --model models:/capturability-zero_step@champion
 
 Without ``--model`` a classifier of the shipped architecture (``--hidden``, default 3 x 256,
-one-step inputs, the auxiliary outputs of ``cap-train``'s defaults) is built with random
-weights: speed does not depend on the weights. Prints, as its last line, a JSON object with
-``queries_per_s`` (batches of 1024 one-step inputs) and ``batch_300_ms`` (300 queries, one
-Worst-case CoM expansion of the planner), both medians over repeats, with
-``torch.set_num_threads(1)``.
+one-step inputs, the auxiliary outputs of ``cap-train``'s defaults, ``--ensemble`` members)
+is built with random weights: speed does not depend on the weights. Prints, as its last
+line, a JSON object with ``queries_per_s`` (batches of 1024 one-step inputs) and
+``batch_300_ms`` (300 queries, one Worst-case CoM expansion of the planner), both medians
+over repeats, with ``torch.set_num_threads(1)``.
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ def main() -> None:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--model", default=None, help="registry URI or model folder")
     parser.add_argument("--hidden", default="256,256,256", help="widths without --model")
+    parser.add_argument("--ensemble", type=int, default=1, help="members K without --model")
     parser.add_argument("--repeats", type=int, default=50)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -58,7 +59,7 @@ def main() -> None:
     if args.model:
         model = CapturabilityModel.load(args.model)
         predict, names = model.predict_proba, model.feature_names
-        hidden = "from model"
+        hidden, ensemble = "from model", model.classifier.spec.ensemble
     else:
         motion = "one_step_foot"
         names = feature_names(motion)
@@ -68,12 +69,13 @@ def main() -> None:
             tuple(names),
             FEATURE_SCHEMA_VERSION,
             widths,
+            ensemble=args.ensemble,
             # the auxiliary outputs cap-train gives a one-step model by default
             touchdown_targets_s=CaptureSettings().touchdown_times[:-1],
             reason_classes=REASON_CLASSES,
         )
         classifier = CapturabilityClassifier(spec).eval()
-        predict, hidden = classifier.predict_proba, args.hidden
+        predict, hidden, ensemble = classifier.predict_proba, args.hidden, args.ensemble
     rng = np.random.default_rng(0)
     big = rng.normal(size=(1024, len(names)))
     small = rng.normal(size=(300, len(names)))
@@ -81,6 +83,7 @@ def main() -> None:
     t_small = _timed(lambda: predict(small), args.repeats)
     result = {
         "hidden": hidden,
+        "ensemble": ensemble,
         "queries_per_s": round(1024 / t_big, 1),
         "batch_300_ms": round(t_small * 1e3, 4),
         "threads": 1,
