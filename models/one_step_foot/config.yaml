@@ -1,4 +1,4 @@
-# Parameters of MLflow run f273b4b7d01a4725b548a3466c9e9c07, nested at the dots and typed
+# Parameters of MLflow run 75597df10e154953b169536cf4c44d9e, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 batch_size: 256
@@ -10,8 +10,8 @@ hidden:
 - 256
 - 256
 - 256
-learning_rate: 5.0e-05
-max_epochs: 200
+learning_rate: 0.001
+max_epochs: 400
 min_test_samples: 5000
 mlflow:
   experiment: captrain
@@ -29,6 +29,6 @@ test_data: /work/data/capture-v7/test
 threshold: 0.5
 touchdown_targets: true
 train:
-  lr: null
+  lr: 0.001
 train_fraction: 1.0
 val_fraction: 0.2
