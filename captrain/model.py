@@ -17,13 +17,15 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import torch
 from torch import nn
+
+from captrain.errors import CaptrainError
 
 WEIGHTS_FILE = "classifier.pt"
 SPEC_FILE = "spec.json"
@@ -164,8 +166,20 @@ def save_classifier(classifier: CapturabilityClassifier, folder: Path) -> Path:
 
 
 def load_spec(folder: Path) -> ClassifierSpec:
-    """The :class:`ClassifierSpec` saved in ``folder``."""
+    """The :class:`ClassifierSpec` saved in ``folder``.
+
+    A field this code does not know (a folder written by a newer ``captrain``, whose
+    network may have outputs this one would mis-shape) is refused by name, not passed on
+    to a ``TypeError``.
+    """
     raw = json.loads((Path(folder) / SPEC_FILE).read_text())
+    unknown = sorted(set(raw) - {f.name for f in fields(ClassifierSpec)})
+    if unknown:
+        raise CaptrainError(
+            f"{Path(folder) / SPEC_FILE}: fields {unknown} are unknown to this captrain; the "
+            "model was written by a newer capture-planner: update this checkout (git pull, "
+            "then pip install -e .) to load it"
+        )
     raw["feature_names"] = tuple(raw["feature_names"])
     raw["hidden"] = tuple(raw["hidden"])
     # absent from folders saved before the auxiliary outputs existed: none

@@ -538,6 +538,12 @@ def test_a_classifier_with_auxiliary_outputs_predicts_capture_only(
     old = load_classifier(legacy)
     assert old.spec == plain.classifier.spec
     assert np.array_equal(old.predict_proba(test.features), plain.test_probabilities)
+    # a folder written by a newer captrain, with a spec field this code does not know
+    newer = save_classifier(plain.classifier, tmp_path / "newer")
+    spec = json.loads((newer / "spec.json").read_text())
+    (newer / "spec.json").write_text(json.dumps({**spec, "future_outputs": [1]}))
+    with pytest.raises(CaptrainError, match=r"\['future_outputs'\] are unknown.*update this"):
+        load_classifier(newer)
 
 
 # --- MLflow tracking, registry, champion rule --------------------------------------------------
