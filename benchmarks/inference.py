@@ -53,6 +53,10 @@ def main() -> None:
     parser.add_argument("--ensemble", type=int, default=1, help="members K without --model")
     parser.add_argument("--repeats", type=int, default=50)
     args = parser.parse_args()
+    if args.ensemble < 1:
+        parser.error(f"--ensemble: {args.ensemble} is not >= 1; e.g. --ensemble 3")
+    if args.model and args.ensemble != 1:
+        parser.error("--ensemble: a --model has its own members; give one of the two")
     torch.set_num_threads(1)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})

@@ -66,10 +66,12 @@ class TrainSettings:
         touchdown_targets: For a one-step motion, also learn "captured with a touch-down at
             or before t" for the labeler's earlier touch-down times (see the module doc).
         reason_targets: Also learn the labeler's reason (see the module doc).
-        lr_plateau_patience: Epochs without a better validation loss before the step size
-            is multiplied by ``lr_plateau_factor`` (``ReduceLROnPlateau``); 0: a constant
-            step size (the paper). It should be below ``patience``, else early stopping
-            ends the member first.
+        lr_plateau_patience: ``P``: after more than ``P`` epochs without a validation loss
+            0.01 % below the best, the step size is multiplied by ``lr_plateau_factor``
+            (``ReduceLROnPlateau``'s rule); 0: a constant step size (the paper). At most
+            ``patience - 2``, so that early stopping leaves a cut rate time to act. With it,
+            a member also stops after :data:`PLATEAU_CUTS_TO_STOP` cuts in a row without a
+            better validation loss (the rates after them gave nothing).
         lr_plateau_factor: Factor of each such reduction, in (0, 1).
     """
 
@@ -119,6 +121,13 @@ class TrainSettings:
                 f"lr_plateau_patience: {self.lr_plateau_patience} is negative; give epochs, "
                 "e.g. lr_plateau_patience=5 (0: a constant learning rate)"
             )
+        if self.lr_plateau_patience > max(0, self.patience - 2):
+            raise ValueError(
+                f"lr_plateau_patience: {self.lr_plateau_patience} with patience="
+                f"{self.patience}: early stopping would end a member before a cut step size "
+                f"is used; give lr_plateau_patience <= patience - 2, e.g. "
+                f"lr_plateau_patience={max(1, min(5, self.patience - 2))}, or a larger patience"
+            )
         if not 0.0 < self.lr_plateau_factor < 1.0:
             raise ValueError(
                 f"lr_plateau_factor: {self.lr_plateau_factor} is not in (0, 1); e.g. "
@@ -128,6 +137,12 @@ class TrainSettings:
             raise ValueError(
                 f"val_fraction: {self.val_fraction} is not in (0, 1); e.g. val_fraction=0.2"
             )
+
+
+#: With ``lr_plateau_patience``, a member stops after this many step-size cuts in a row
+#: without a better validation loss in between (the last cut's rate is never tried: the
+#: one before it gave nothing, so a smaller one would mostly cost time).
+PLATEAU_CUTS_TO_STOP = 2
 
 
 def _check_positive_ints(**values: Sequence[int]) -> None:
@@ -380,22 +395,27 @@ def _fit_member(
             else None
         )
         best = (float("inf"), 0, {n: t.clone() for n, t in member.state_dict().items()})
+        cuts_since_best = 0
         for epoch in range(1, settings.max_epochs + 1):
             lr = float(optimiser.param_groups[0]["lr"])
             train_loss, train_acc = _epoch(
                 member, optimiser, z_train, y_train, r_train, settings, generator
             )
             val_loss, val_acc = _evaluate(member, z_val, y_val)
-            if schedule is not None:
-                schedule.step(val_loss)
             log = EpochLog(k, epoch, train_loss, train_acc, val_loss, val_acc, lr)
             history.append(log)
             if on_epoch is not None:
                 on_epoch(log)
             if val_loss < best[0]:
                 best = (val_loss, epoch, {n: t.clone() for n, t in member.state_dict().items()})
+                cuts_since_best = 0
             elif epoch - best[1] >= settings.patience:
                 break
+            if schedule is not None:
+                schedule.step(val_loss)
+                cuts_since_best += float(optimiser.param_groups[0]["lr"]) < lr
+                if cuts_since_best >= PLATEAU_CUTS_TO_STOP:
+                    break
     member.load_state_dict(best[2])
     return best[1]
 

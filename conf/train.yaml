@@ -28,8 +28,9 @@ touchdown_targets: true   # one-step: also learn "captured with touch-down <= 0.
                           # (auxiliary outputs; the capture output alone is used)
 reason_targets: true      # also learn the labeler's reason (captured / which check failed),
                           # an auxiliary softmax output
-lr_plateau_patience: 0    # [-] epochs without a better validation loss before the learning rate
-                          # is multiplied by lr_plateau_factor (0: constant, the paper)
+lr_plateau_patience: 0    # [-] P: after more than P epochs without progress the learning rate is
+                          # multiplied by lr_plateau_factor; a member stops after two such cuts
+                          # in a row (0: constant, the paper; at most patience - 2)
 lr_plateau_factor: 0.2    # [-]
 num_threads: 1            # [-] torch.set_num_threads for the job (restored after)
 register: true            # register capturability-<motion>, apply the champion rule

@@ -55,6 +55,7 @@ from captrain.model import load_classifier, save_classifier
 from captrain.registry import CHAMPION, TAG_THRESHOLD, promote_if_better, registered_name
 from captrain.synthetic import write_synthetic_dataset
 from captrain.train import (
+    PLATEAU_CUTS_TO_STOP,
     REASON_CLASSES,
     TrainSettings,
     reason_classes_of,
@@ -357,6 +358,10 @@ def test_bad_training_settings_are_refused_naming_the_field(
         ({"threshold": 1.0}, r"threshold: 1\.0 is not a probability"),
         ({"lr_plateau_patience": -1}, r"lr_plateau_patience: -1 is negative"),
         ({"lr_plateau_factor": 1.0}, r"lr_plateau_factor: 1\.0 is not in \(0, 1\)"),
+        (
+            {"lr_plateau_patience": 9, "patience": 10},
+            r"lr_plateau_patience: 9 with patience=10: .* lr_plateau_patience <= patience - 2",
+        ),
     ):
         with pytest.raises(ValueError, match=message):
             TrainSettings(**field_value)  # type: ignore[arg-type]
@@ -419,27 +424,36 @@ def test_plateau_schedule_cuts_the_step_after_epochs_without_progress(
     datasets: tuple[Path, Path],
 ) -> None:
     """Every epoch logs the step size it trained with; with ``lr_plateau_patience`` it is
-    cut by the factor after that many epochs without a better validation loss (and only
-    then), and without it stays the configured one."""
+    cut by the factor after more than that many epochs without progress (and only then), and
+    the member stops after two cuts in a row without a better validation loss; without it
+    the step stays the configured one."""
     data, test = (load_motion(d, "zero_step") for d in datasets)
     constant = train(replace(FAST, max_epochs=12, patience=12), data, test)
     assert {e.learning_rate for e in constant.history} == {FAST.learning_rate}
     settings = replace(
-        FAST, max_epochs=40, patience=40, lr_plateau_patience=1, lr_plateau_factor=0.5
+        FAST, max_epochs=60, patience=60, lr_plateau_patience=1, lr_plateau_factor=0.5
     )
-    history = train(settings, data, test).history
+    result = train(settings, data, test)
+    history = result.history
     rates = [e.learning_rate for e in history]
     assert rates[0] == FAST.learning_rate and min(rates) < FAST.learning_rate
-    best = math.inf
-    since_best = 0
-    for before, after, log in zip(rates, rates[1:], history, strict=False):
+    best, since_best, cuts, strict_best = math.inf, 0, [], math.inf
+    for i, log in enumerate(history):
         if log.val_loss < best * (1 - 1e-4):  # ReduceLROnPlateau's default "better"
             best, since_best = log.val_loss, 0
         else:
             since_best += 1
-        assert after == pytest.approx(before * (0.5 if since_best > 1 else 1.0))
-        if since_best > 1:
+        cut = since_best > 1
+        if cut:
             since_best = 0  # ReduceLROnPlateau restarts its count after a cut
+        if i + 1 < len(rates):
+            assert rates[i + 1] == pytest.approx(rates[i] * (0.5 if cut else 1.0))
+        if log.val_loss < strict_best:  # early stopping's "better": a new best epoch
+            strict_best, cuts = log.val_loss, []
+        cuts.append(cut)
+    assert len(history) < settings.max_epochs  # stopped by the cuts, not the epoch cap
+    assert sum(cuts) == PLATEAU_CUTS_TO_STOP and cuts[-1]  # the second cut ended it
+    assert history[result.best_epochs[0] - 1].val_loss == strict_best
 
 
 def test_seeded_training_repeats_and_ensemble_averages(datasets: tuple[Path, Path]) -> None:

@@ -257,8 +257,10 @@ class TrainConfig:
             (:mod:`captrain.train`).
         reason_targets: Also learn the labeler's reason (captured or which check failed) as
             an auxiliary softmax output (:mod:`captrain.train`).
-        lr_plateau_patience: Epochs without a better validation loss before the learning
-            rate is multiplied by ``lr_plateau_factor``; 0: constant (the paper) [-].
+        lr_plateau_patience: ``P``: after more than ``P`` epochs without a better
+            validation loss the learning rate is multiplied by ``lr_plateau_factor``, and a
+            member stops after two such cuts in a row; 0: constant (the paper); at most
+            ``patience - 2`` (:class:`captrain.train.TrainSettings`) [-].
         lr_plateau_factor: Factor of each learning-rate reduction, in (0, 1) [-].
         num_threads: ``torch.set_num_threads`` during the job (restored after) [-].
         register: Register the model as ``capturability-<motion>`` and apply the champion
