@@ -40,7 +40,7 @@ py="$code/.venv/bin/python"
 tracking="sqlite:///$root/mlflow.db"
 # Each motion's test set before its training set. The one-step foot first (the planner's main
 # option; a zero-step model is already shipped), then the palms' and zero-step's test sets,
-# then the palms' training sets (about 10 h each; their models wait for them), and last the
+# then the palms' training sets (10-12 h each; their models wait for them), and last the
 # zero-step training set (about 2 h; its shipped model was trained on the same samples before
 # the machine lost them). A machine that comes back without the data folder (it has happened)
 # costs least in this order.
