@@ -9,11 +9,19 @@ compares ``captured`` and ``reason`` with the stored ones. Progress goes to stde
 
     {"data", "motion", "n", "offset", "stored_code_versions", "captured_stored",
      "captured_now", "unlabelled_stored", "unlabelled_now", "changed", "label_changes",
-     "transitions": {"<stored reason> -> <new reason>": count}}
+     "transitions": {"<stored reason> -> <new reason>": count}, "reasons", "model",
+     "by_prediction", "settings"}
 
 ``changed`` counts samples whose reason changed, ``label_changes`` those whose ``captured``
 changed. Run as ``.venv/bin/python benchmarks/relabel.py --data /work/data/capture-v6/test
 --motion zero_step --n 300``.
+
+What a labeler setting would change: ``--reasons no_consensus --n 100000 --set
+optimizer.max_iterations=10`` relabels only the samples of those stored reasons with that
+``CaptureSettings`` field changed (dotted path, typed by the field's default); with
+``--model models/one_step_foot`` the report also has ``by_prediction``: every sample's
+``stored reason -> new reason`` (unchanged ones too), split by whether that classifier
+predicts the problem captured.
 """
 
 from __future__ import annotations
@@ -24,42 +32,104 @@ for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
+import pyarrow as pa  # noqa: E402
 import pyarrow.compute as pc  # noqa: E402
 import pyarrow.dataset as pads  # noqa: E402
 
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
 from capgen.capture.problem import MOTIONS  # noqa: E402
+from capgen.features import problem_features  # noqa: E402
 from capgen.robot import load_robot, load_robot_config  # noqa: E402
 from capgen.shards import MANIFEST_NAME, problems_from_table, read_manifest  # noqa: E402
+from captrain.inference import CapturabilityModel  # noqa: E402
 
 PROGRESS_EVERY = 50
 
 
-def relabel(data: Path, motion: str, n: int, offset: int, robot: str) -> dict[str, Any]:
-    """Relabel ``n`` stored samples of ``motion`` from ``offset``; see the module docstring."""
+def with_settings(settings: Any, overrides: list[str]) -> Any:
+    """``settings`` (a dataclass) with each ``dotted.field=VALUE`` applied; the value is typed
+    by the field's current value (bool, int, float or str). An unknown field or a value of
+    the wrong type raises ``ValueError`` naming it."""
+    for item in overrides:
+        path, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set {item!r}: give FIELD=VALUE, e.g. optimizer.max_iterations=10")
+        settings = _replaced(settings, path.split("."), text, item)
+    return settings
+
+
+def _replaced(node: Any, names: list[str], text: str, item: str) -> Any:
+    known = {f.name for f in dataclasses.fields(node)}
+    if names[0] not in known:
+        raise ValueError(f"--set {item!r}: {names[0]!r} is not one of {sorted(known)}")
+    current = getattr(node, names[0])
+    if len(names) > 1:
+        if not dataclasses.is_dataclass(current):
+            raise ValueError(f"--set {item!r}: {names[0]!r} has no fields")
+        return dataclasses.replace(node, **{names[0]: _replaced(current, names[1:], text, item)})
+    if dataclasses.is_dataclass(current) or not isinstance(current, (bool, int, float, str)):
+        raise ValueError(f"--set {item!r}: {names[0]!r} is not a number, flag or string")
+    if isinstance(current, bool):
+        if text.lower() not in ("true", "false"):
+            raise ValueError(f"--set {item!r}: {names[0]} is true or false")
+        value: Any = text.lower() == "true"
+    else:
+        try:
+            value = type(current)(text)
+        except ValueError:
+            kind = "an integer" if isinstance(current, int) else "a number"
+            raise ValueError(f"--set {item!r}: {names[0]} takes {kind}") from None
+    return dataclasses.replace(node, **{names[0]: value})
+
+
+def relabel(
+    data: Path,
+    motion: str,
+    n: int,
+    offset: int,
+    robot: str,
+    reasons: list[str] | None = None,
+    settings: CaptureSettings | None = None,
+    model: str | None = None,
+) -> dict[str, Any]:
+    """Relabel ``n`` stored samples of ``motion`` from ``offset`` (among those of the stored
+    ``reasons``, if given) with ``settings``; see the module docstring."""
     folder = data / motion
     if not (folder / MANIFEST_NAME).is_file():
         raise SystemExit(f"error: {folder} has no {MANIFEST_NAME}; --data is the dataset folder")
     table = pads.dataset(folder, format="parquet").to_table()
+    if reasons:
+        table = table.filter(pc.is_in(table.column("reason"), pa.array(reasons)))
     table = table.take(pc.sort_indices(table, sort_keys=[("sample_id", "ascending")]))
     table = table.slice(offset, n)
     problems = problems_from_table(table)
     stored_captured = table.column("captured").to_pylist()
     stored_reason = table.column("reason").to_pylist()
-    labeler = CaptureLabeler(load_robot(load_robot_config(robot)), CaptureSettings())
+    predicted: list[str | None] = [None] * len(problems)
+    if model is not None:
+        p = CapturabilityModel.load(model).predict_proba(problem_features(problems))
+        predicted = ["predicted captured" if q >= 0.5 else "predicted not" for q in p]
+    labeler = CaptureLabeler(
+        load_robot(load_robot_config(robot)), settings if settings else CaptureSettings()
+    )
     transitions: Counter[str] = Counter()
+    by_prediction: Counter[str] = Counter()
     now_captured: list[bool | None] = []
-    for i, (problem, old_reason) in enumerate(zip(problems, stored_reason, strict=True), 1):
+    rows = zip(problems, stored_reason, predicted, strict=True)
+    for i, (problem, old_reason, prediction) in enumerate(rows, 1):
         result = labeler.label_safely(problem)
         now_captured.append(result.captured)
         if result.reason != old_reason:
             transitions[f"{old_reason} -> {result.reason}"] += 1
+        if prediction is not None:
+            by_prediction[f"{prediction}: {old_reason} -> {result.reason}"] += 1
         if i % PROGRESS_EVERY == 0:
             changed = sum(transitions.values())
             print(f"{motion}: {i}/{len(problems)}, {changed} changed", file=sys.stderr)
@@ -77,6 +147,9 @@ def relabel(data: Path, motion: str, n: int, offset: int, robot: str) -> dict[st
         "changed": sum(transitions.values()),
         "label_changes": sum(a != b for a, b in zip(stored_captured, now_captured, strict=True)),
         "transitions": dict(transitions.most_common()),
+        "reasons": reasons,
+        "model": model,
+        "by_prediction": dict(sorted(by_prediction.items())) if model is not None else None,
     }
 
 
@@ -88,9 +161,29 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n", type=int, default=300, help="samples to relabel")
     parser.add_argument("--offset", type=int, default=0, help="first sample (by sample_id)")
     parser.add_argument("--robot", default="talos")
+    parser.add_argument(
+        "--reasons", default=None, help="only samples of these stored reasons, e.g. no_consensus"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a CaptureSettings field, dotted, e.g. optimizer.max_iterations=10 (repeatable)",
+    )
+    parser.add_argument("--model", default=None, help="classifier to split the result by")
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = parser.parse_args(argv)
-    report = relabel(args.data, args.motion, args.n, args.offset, args.robot)
+    try:
+        settings = with_settings(CaptureSettings(), args.overrides)
+    except ValueError as error:
+        parser.error(str(error))
+    reasons = args.reasons.split(",") if args.reasons else None
+    report = relabel(
+        args.data, args.motion, args.n, args.offset, args.robot, reasons, settings, args.model
+    )
+    report["settings"] = args.overrides
     print(json.dumps(report) if args.json else json.dumps(report, indent=1))
 
 

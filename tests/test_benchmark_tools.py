@@ -199,3 +199,25 @@ def test_learning_curve_set_overrides_are_typed_by_the_train_schema() -> None:
     for bad in (["max_epochs=abc"], ["no_such_field=1"], ["max_epochs"]):
         with pytest.raises(SystemExit):
             with_overrides(base, bad, parser)
+
+
+def test_relabel_settings_overrides_are_typed_by_the_dataclass_defaults() -> None:
+    from capgen.capture.labeler import CaptureSettings
+
+    with_settings = _module("relabel").with_settings
+    base = CaptureSettings()
+    changed = with_settings(
+        base, ["optimizer.max_iterations=10", "optimizer.check_torques=false", "dt=0.1"]
+    )
+    assert changed.optimizer.max_iterations == 10 and changed.optimizer.check_torques is False
+    assert changed.optimizer.tol_touchdown == base.optimizer.tol_touchdown  # the rest untouched
+    assert base.optimizer.max_iterations == 5  # not modified in place
+    for bad, message in (
+        ("optimizer.max_iterations=ten", "max_iterations takes an integer"),
+        ("optimizer.no_such=1", "'no_such' is not one of"),
+        ("dt.x=1", "'dt' has no fields"),
+        ("optimizer=1", "not a number, flag or string"),
+        ("optimizer.max_iterations", "give FIELD=VALUE"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            with_settings(base, [bad])
