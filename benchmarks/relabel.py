@@ -35,6 +35,7 @@ import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
+import typing  # noqa: E402
 from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
@@ -48,15 +49,14 @@ from capgen.capture.problem import MOTIONS  # noqa: E402
 from capgen.features import problem_features  # noqa: E402
 from capgen.robot import load_robot, load_robot_config  # noqa: E402
 from capgen.shards import MANIFEST_NAME, problems_from_table, read_manifest  # noqa: E402
-from captrain.inference import CapturabilityModel  # noqa: E402
 
 PROGRESS_EVERY = 50
 
 
 def with_settings(settings: Any, overrides: list[str]) -> Any:
     """``settings`` (a dataclass) with each ``dotted.field=VALUE`` applied; the value is typed
-    by the field's current value (bool, int, float or str). An unknown field or a value of
-    the wrong type raises ``ValueError`` naming it."""
+    by the field's annotation (bool, int, float or str). An unknown field or a value of the
+    wrong type raises ``ValueError`` naming it."""
     for item in overrides:
         path, sep, text = item.partition("=")
         if not sep:
@@ -65,7 +65,11 @@ def with_settings(settings: Any, overrides: list[str]) -> Any:
     return settings
 
 
+_KINDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+
+
 def _replaced(node: Any, names: list[str], text: str, item: str) -> Any:
+    hints = typing.get_type_hints(type(node))
     known = {f.name for f in dataclasses.fields(node)}
     if names[0] not in known:
         raise ValueError(f"--set {item!r}: {names[0]!r} is not one of {sorted(known)}")
@@ -74,18 +78,18 @@ def _replaced(node: Any, names: list[str], text: str, item: str) -> Any:
         if not dataclasses.is_dataclass(current):
             raise ValueError(f"--set {item!r}: {names[0]!r} has no fields")
         return dataclasses.replace(node, **{names[0]: _replaced(current, names[1:], text, item)})
-    if dataclasses.is_dataclass(current) or not isinstance(current, (bool, int, float, str)):
+    kind = hints.get(names[0])
+    if kind not in _KINDS:
         raise ValueError(f"--set {item!r}: {names[0]!r} is not a number, flag or string")
-    if isinstance(current, bool):
-        if text.lower() not in ("true", "false"):
-            raise ValueError(f"--set {item!r}: {names[0]} is true or false")
-        value: Any = text.lower() == "true"
-    else:
-        try:
-            value = type(current)(text)
-        except ValueError:
-            kind = "an integer" if isinstance(current, int) else "a number"
-            raise ValueError(f"--set {item!r}: {names[0]} takes {kind}") from None
+    try:
+        if kind is bool:
+            if text.lower() not in ("true", "false"):
+                raise ValueError(text)
+            value: Any = text.lower() == "true"
+        else:
+            value = kind(text)
+    except ValueError:
+        raise ValueError(f"--set {item!r}: {names[0]} takes {_KINDS[kind]}") from None
     return dataclasses.replace(node, **{names[0]: value})
 
 
@@ -106,6 +110,12 @@ def relabel(
         raise SystemExit(f"error: {folder} has no {MANIFEST_NAME}; --data is the dataset folder")
     table = pads.dataset(folder, format="parquet").to_table()
     if reasons:
+        stored = set(pc.unique(table.column("reason")).to_pylist())
+        if unknown := sorted(set(reasons) - stored):
+            raise SystemExit(
+                f"error: --reasons {','.join(unknown)}: no such stored reason in {folder}; "
+                f"it has {', '.join(sorted(str(r) for r in stored))}"
+            )
         table = table.filter(pc.is_in(table.column("reason"), pa.array(reasons)))
     table = table.take(pc.sort_indices(table, sort_keys=[("sample_id", "ascending")]))
     table = table.slice(offset, n)
@@ -113,11 +123,17 @@ def relabel(
     stored_captured = table.column("captured").to_pylist()
     stored_reason = table.column("reason").to_pylist()
     predicted: list[str | None] = [None] * len(problems)
-    if model is not None:
-        p = CapturabilityModel.load(model).predict_proba(problem_features(problems))
+    if model is not None and problems:
+        from captrain.inference import CapturabilityModel  # torch only when asked for
+
+        classifier = CapturabilityModel.load(model)
+        if classifier.motion != motion:
+            raise SystemExit(f"error: --model {model} is a {classifier.motion} model, not {motion}")
+        p = classifier.predict_proba(problem_features(problems))
         predicted = ["predicted captured" if q >= 0.5 else "predicted not" for q in p]
     labeler = CaptureLabeler(
-        load_robot(load_robot_config(robot)), settings if settings else CaptureSettings()
+        load_robot(load_robot_config(robot)),
+        settings if settings is not None else CaptureSettings(),
     )
     transitions: Counter[str] = Counter()
     by_prediction: Counter[str] = Counter()
@@ -159,7 +175,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data", type=Path, required=True, help="dataset folder (DIR)")
     parser.add_argument("--motion", required=True, choices=MOTIONS)
     parser.add_argument("--n", type=int, default=300, help="samples to relabel")
-    parser.add_argument("--offset", type=int, default=0, help="first sample (by sample_id)")
+    parser.add_argument(
+        "--offset",
+        type=int,
+        default=0,
+        help="first sample (by sample_id, among --reasons' samples)",
+    )
     parser.add_argument("--robot", default="talos")
     parser.add_argument(
         "--reasons", default=None, help="only samples of these stored reasons, e.g. no_consensus"

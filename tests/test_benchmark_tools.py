@@ -212,12 +212,18 @@ def test_relabel_settings_overrides_are_typed_by_the_dataclass_defaults() -> Non
     assert changed.optimizer.max_iterations == 10 and changed.optimizer.check_torques is False
     assert changed.optimizer.tol_touchdown == base.optimizer.tol_touchdown  # the rest untouched
     assert base.optimizer.max_iterations == 5  # not modified in place
+    # a float field whose default is written as an int takes any number
+    assert (
+        with_settings(base, ["optimizer.kinematics.w_com=50.5"]).optimizer.kinematics.w_com == 50.5
+    )
     for bad, message in (
         ("optimizer.max_iterations=ten", "max_iterations takes an integer"),
         ("optimizer.no_such=1", "'no_such' is not one of"),
         ("dt.x=1", "'dt' has no fields"),
         ("optimizer=1", "not a number, flag or string"),
         ("optimizer.max_iterations", "give FIELD=VALUE"),
+        ("optimizer.check_torques=yes", "check_torques takes true or false"),
+        ("touchdown_times=0.2", "not a number, flag or string"),
     ):
         with pytest.raises(ValueError, match=message):
             with_settings(base, [bad])
