@@ -18,7 +18,7 @@ changed. Run as ``.venv/bin/python benchmarks/relabel.py --data /work/data/captu
 
 What a labeler setting would change: ``--reasons no_consensus --n 100000 --set
 optimizer.max_iterations=10`` relabels only the samples of those stored reasons with that
-``CaptureSettings`` field changed (dotted path, typed by the field's default); with
+``CaptureSettings`` field changed (dotted path, typed by the field's annotation); with
 ``--model models/one_step_foot`` the report also has ``by_prediction``: every sample's
 ``stored reason -> new reason`` (unchanged ones too), split by whether that classifier
 predicts the problem captured.
