@@ -34,7 +34,7 @@ import warnings
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import ExitStack, contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,13 @@ from capgen.capture.labeler import CaptureLabeler, CaptureResult, CaptureSetting
 from capgen.capture.problem import MOTIONS, CaptureMotion, CaptureProblem
 from capgen.errors import CapgenError
 from capgen.machine import cpu_model
+from capgen.reuse import (
+    REUSE_CHECK_EVERY,
+    StoredLabel,
+    check_reusable,
+    earlier_touchdowns,
+    reuse_action,
+)
 from capgen.robot import RobotConfig, RobotModel, load_robot
 
 #: Environment of every generation task: one thread per worker process (one core each,
@@ -218,6 +225,7 @@ class ShardSpec:
         code_version: :func:`code_version` of the driver.
         robot: Robot name.
         feature_schema_version: Feature layout version.
+        source: With reuse, the source shard whose labels it reuses (:mod:`capgen.reuse`).
     """
 
     motion: str
@@ -229,6 +237,7 @@ class ShardSpec:
     code_version: str
     robot: str
     feature_schema_version: str
+    source: str | None = None
 
     @property
     def file_name(self) -> str:
@@ -280,28 +289,107 @@ def plan_shards(
     ]
 
 
+#: File metadata key of a shard made with reuse: JSON counts of its rows by what was done.
+META_REUSE = "capgen.reuse"
+#: Largest difference between a source row's raw problem and the resampled one [-, m, rad]:
+#: the same seed gives the same problem, up to the last bits of another CPU's libm.
+REUSE_RAW_TOLERANCE = 1e-9
+
+
 def label_shard(
     spec: ShardSpec,
     labeler: CaptureLabeler,
     sampler: Sampler,
     featuriser: Featuriser,
+    source: pa.Table | None = None,
+    check_every: int = REUSE_CHECK_EVERY,
 ) -> pa.Table:
     """Sample, label and tabulate one shard (pure: no Ray, no files).
 
     A labeler exception on one sample becomes that sample's row with ``captured`` null and
-    reason ``error:<type>``; the shard goes on.
+    reason ``error:<type>``; the shard goes on. With ``source`` (the same shard of a dataset
+    labelled with a smaller iteration budget, :mod:`capgen.reuse`) the labels a larger budget
+    reproduces are copied from it, every ``check_every``-th copy checked, and the other rows
+    labelled; the counts go to the file metadata (:data:`META_REUSE`).
     """
     rng = np.random.default_rng(spec.seed_sequence)
     problems = list(sampler.sample_problems(labeler.robot, spec.motion, spec.rows, rng))
     if len(problems) != spec.rows:
         raise GenerationError(f"sampler gave {len(problems)} problems, {spec.rows} asked")
-    results = [_label_one(labeler, problem) for problem in problems]
+    metadata = spec.metadata()
+    if source is None:
+        results = [_label_one(labeler, problem) for problem in problems]
+    else:
+        results, counts = _reused_results(labeler, problems, spec.ids, source, check_every)
+        metadata[META_REUSE] = json.dumps(counts, sort_keys=True)
     names = tuple(featuriser.feature_names(spec.motion))
     features = np.asarray(featuriser.problem_features(problems), dtype=float).reshape(spec.rows, -1)
     schema = shards.shard_schema(spec.motion, names)
-    return shards.build_shard_table(
-        schema, names, spec.ids, problems, features, results, spec.metadata()
-    )
+    return shards.build_shard_table(schema, names, spec.ids, problems, features, results, metadata)
+
+
+def _reused_results(
+    labeler: CaptureLabeler,
+    problems: Sequence[CaptureProblem],
+    ids: Sequence[str],
+    source: pa.Table,
+    check_every: int,
+) -> tuple[list[CaptureResult], dict[str, int]]:
+    """The results of a shard's ``problems`` from the ``source`` shard's labels where they
+    can be reused (see :mod:`capgen.reuse`), else from ``labeler``; and the counts of rows
+    ``copied``, ``earlier`` (only the earlier touch-down times tried), ``relabelled``,
+    ``checked`` (copies labelled again) and ``mismatches`` (checks that disagreed: the new
+    label is kept)."""
+    if source.column("sample_id").to_pylist() != list(ids):
+        raise GenerationError("reuse: the source shard's sample_id column is not this shard's")
+    stored_problems = shards.problems_from_table(source)
+    for sample_id, before, problem in zip(ids, stored_problems, problems, strict=True):
+        a, b = np.array(shards.raw_values(before)), np.array(shards.raw_values(problem))
+        if before.stance_foot != problem.stance_foot or not (
+            a.shape == b.shape and np.all(np.abs(a - b) <= REUSE_RAW_TOLERANCE * (1 + np.abs(b)))
+        ):
+            raise GenerationError(
+                f"reuse: {sample_id} of the source is another problem than this run samples "
+                "(another sampler or seed): generate without reuse"
+            )
+    labels = [
+        StoredLabel(row["captured"], row["reason"], row["touchdown_s"], row["solve_ms"])
+        for row in source.select(["captured", "reason", "touchdown_s", "solve_ms"]).to_pylist()
+    ]
+    times = tuple(labeler.settings.touchdown_times)
+    counts = dict.fromkeys(("copied", "earlier", "relabelled", "checked", "mismatches"), 0)
+    earlier_labelers: dict[tuple[float, ...], CaptureLabeler] = {}
+    results: list[CaptureResult] = []
+    for problem, label in zip(problems, labels, strict=True):
+        stored = CaptureResult(label.captured, label.reason, label.touchdown_s, label.solve_ms)
+        action = reuse_action(label, times)
+        if action == "relabel":
+            counts["relabelled"] += 1
+            results.append(_label_one(labeler, problem))
+        elif action == "earlier":
+            counts["earlier"] += 1
+            assert label.touchdown_s is not None
+            earlier = earlier_touchdowns(label.touchdown_s, times)
+            if earlier not in earlier_labelers:
+                settings = replace(labeler.settings, touchdown_times=earlier)
+                earlier_labelers[earlier] = CaptureLabeler(labeler.robot, settings)
+            result = _label_one(earlier_labelers[earlier], problem)
+            results.append(result if result.captured else stored)
+        elif counts["copied"] % check_every == 0:
+            counts["copied"] += 1
+            counts["checked"] += 1
+            fresh = _label_one(labeler, problem)
+            same = (fresh.captured, fresh.reason, fresh.touchdown_s) == (
+                stored.captured,
+                stored.reason,
+                stored.touchdown_s,
+            )
+            counts["mismatches"] += 0 if same else 1
+            results.append(fresh)
+        else:
+            counts["copied"] += 1
+            results.append(stored)
+    return results, counts
 
 
 def _label_one(labeler: CaptureLabeler, problem: CaptureProblem) -> CaptureResult:
@@ -338,6 +426,8 @@ class ShardRecord:
         seconds: Wall time of the task [s] (``None`` when not computed by this run).
         code_version: :func:`code_version` of the run that labelled it (from the file's
             metadata), so that a dataset resumed by newer code says so.
+        reuse: Rows by what was done, for a shard made with reuse (:func:`label_shard`),
+            else ``None``.
     """
 
     index: int
@@ -351,6 +441,12 @@ class ShardRecord:
     cpu_model: str | None = None
     seconds: float | None = None
     code_version: str | None = None
+    reuse: dict[str, int] | None = None
+
+
+def _reuse_counts(metadata: Mapping[bytes, bytes]) -> dict[str, int] | None:
+    text = metadata.get(META_REUSE.encode())
+    return None if text is None else {str(k): int(v) for k, v in json.loads(text).items()}
 
 
 def _record_of(
@@ -375,6 +471,7 @@ def _record_of(
         cpu_model=cpu,
         seconds=seconds,
         code_version=None if labelled_by is None else labelled_by.decode(),
+        reuse=_reuse_counts(metadata),
     )
 
 
@@ -397,9 +494,11 @@ def run_shard(
     sampler: Sampler,
     featuriser: Featuriser,
 ) -> ShardRecord:
-    """Label one shard and write it atomically to ``motion_dir`` (the body of a Ray task)."""
+    """Label one shard and write it atomically to ``motion_dir`` (the body of a Ray task);
+    with ``spec.source``, reusing that shard's labels (:func:`label_shard`)."""
     t0 = time.perf_counter()
-    table = label_shard(spec, worker_labeler(settings), sampler, featuriser)
+    source = None if spec.source is None else pq.read_table(spec.source)
+    table = label_shard(spec, worker_labeler(settings), sampler, featuriser, source)
     written = shards.write_shard_atomic(table, Path(motion_dir) / spec.file_name)
     node = ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
     captured = table.column("captured").to_pylist()
@@ -415,6 +514,7 @@ def run_shard(
         cpu_model=cpu_model(),
         seconds=time.perf_counter() - t0,
         code_version=spec.code_version,
+        reuse=_reuse_counts(table.schema.metadata or {}),
     )
 
 
@@ -493,6 +593,8 @@ class _MotionPlan:
     skipped: list[int] = field(default_factory=list)
     #: Shards that failed in this run: index -> cause (recorded in the manifest).
     failed: dict[int, str] = field(default_factory=dict)
+    #: With reuse: the source folder, its config hash and code versions (for the manifest).
+    reuse: dict[str, Any] | None = None
 
 
 #: File in a motion folder that its writing driver holds locked (``flock``), never removed.
@@ -574,6 +676,7 @@ def generate(
     manifest_extra: Mapping[str, Any] | None = None,
     manifest_every_s: float = 10.0,
     lock: bool = True,
+    reuse: Path | str | None = None,
 ) -> GenerationSummary:
     """Generate (or finish) the datasets ``out_dir/<motion>/`` of ``settings`` on Ray.
 
@@ -593,10 +696,16 @@ def generate(
             generation's manifest lists what is done; 0 rewrites it after every shard.
         lock: Hold :func:`folder_locks` on the motion folders for the run; ``False`` when
             the caller already holds them.
+        reuse: A dataset folder of the same settings but a smaller iteration budget
+            (:mod:`capgen.reuse`): each shard copies the labels of the same shard there that
+            this budget reproduces and labels the others; a source shard that is missing or
+            fails its checks is labelled in full. The result is the dataset this run would
+            label without it.
 
     Raises:
         GenerationError: ``out_dir/<motion>`` holds a dataset of another config, or another
             process is writing it.
+        ReuseError: ``reuse`` holds a dataset whose labels this run cannot reuse (named).
         ShardsFailedError: Some shards failed (named with their causes, also in the
             manifests); the shards started were finished and are kept (after
             :data:`FAILED_SHARDS_LIMIT` failures no more are started).
@@ -621,6 +730,7 @@ def generate(
             progress,
             dict(manifest_extra or {}),
             manifest_every_s,
+            None if reuse is None else Path(reuse),
         )
 
 
@@ -633,11 +743,12 @@ def _generate(
     progress: bool,
     extra: dict[str, Any],
     manifest_every_s: float,
+    reuse: Path | None,
 ) -> GenerationSummary:
     """:func:`generate` once its arguments are checked and its folders locked."""
     t0 = time.perf_counter()
     code = code_version()
-    plans = [_prepare(s, out, sampler, featuriser, code, extra) for s in settings]
+    plans = [_prepare(s, out, sampler, featuriser, code, extra, reuse) for s in settings]
 
     def write_manifest(plan: _MotionPlan) -> None:
         """Rewrite a motion's manifest while the run goes on or fails: a progress record
@@ -673,8 +784,10 @@ def _prepare(
     featuriser: Featuriser,
     code: str,
     extra: Mapping[str, Any],
+    reuse: Path | None = None,
 ) -> _MotionPlan:
-    """Plan a motion: clean stale temporaries, check the folder's config, keep valid shards."""
+    """Plan a motion: clean stale temporaries, check the folder's config, keep valid shards;
+    with ``reuse``, check the source and find its valid shards for the missing ones."""
     motion_dir = out / settings.motion
     shards.make_dirs_durable(motion_dir)
     removed = shards.remove_stale_temporaries(motion_dir)
@@ -695,12 +808,49 @@ def _prepare(
                 continue
             plan.records[spec.index] = record
             plan.skipped.append(spec.index)
+    if reuse is not None:
+        _plan_reuse(plan, reuse / settings.motion, featuriser)
     # complete already when every shard is there: a later motion of the same run that fails
     # must not leave this one flagged unfinished
     shards.write_json_atomic(
         _manifest(plan, code, extra, complete=True), motion_dir / shards.MANIFEST_NAME
     )
     return plan
+
+
+def _plan_reuse(plan: _MotionPlan, source_dir: Path, featuriser: Featuriser) -> None:
+    """Check the source motion folder of a reusing run (:func:`capgen.reuse.check_reusable`)
+    and record, for each shard still to label, the source shard whose labels it may reuse:
+    one of the source's config with the shard's ids whose SHA-256 is the source manifest's."""
+    if source_dir.resolve() == plan.motion_dir.resolve():
+        raise GenerationError(
+            f"reuse: {source_dir} is this run's own folder; give the folder of the dataset to "
+            "reuse and a new out"
+        )
+    try:
+        manifest = shards.read_manifest(source_dir)
+    except shards.ShardError as e:
+        raise GenerationError(f"reuse: {e}") from None
+    if manifest.get("feature_schema_version") != featuriser.schema_version:
+        raise GenerationError(
+            f"reuse: {source_dir} has feature schema {manifest.get('feature_schema_version')}, "
+            f"this run {featuriser.schema_version}: generate without reuse"
+        )
+    check_reusable(manifest, asdict(plan.settings), str(source_dir))
+    entries = {int(e["index"]): e for e in manifest["shards"] if e.get("sha256")}
+    for i, spec in enumerate(plan.specs):
+        entry = entries.get(spec.index)
+        if spec.index in plan.records or entry is None:
+            continue
+        path = source_dir / str(entry["file"])
+        problem = shards.check_shard(path, plan.columns, spec.ids, str(manifest["config_hash"]))
+        if problem is None and shards.file_sha256(path) == entry["sha256"]:
+            plan.specs[i] = replace(spec, source=str(path))
+    plan.reuse = {
+        "source": str(source_dir.resolve()),
+        "config_hash": manifest["config_hash"],
+        "code_versions": manifest.get("code_versions", []),
+    }
 
 
 def _previous_manifest(motion_dir: Path, digest: str) -> dict[int, Mapping[str, Any]]:
@@ -784,7 +934,11 @@ def _run(
             while todo and len(in_flight) < limit:
                 plan, spec = todo.popleft()
                 ref = _shard_task.options(runtime_env={"env_vars": WORKER_ENV}).remote(
-                    spec, str(plan.motion_dir), settings_refs[id(plan)], sampler, featuriser
+                    spec,
+                    str(plan.motion_dir),
+                    settings_refs[id(plan)],
+                    sampler,
+                    featuriser,
                 )
                 in_flight[ref] = (plan, spec)
             ready, _ = ray.wait(list(in_flight), num_returns=1)
@@ -981,13 +1135,30 @@ def _manifest(
             if captured + not_captured
             else None,
         },
+        **({} if plan.reuse is None else {"reuse": _reuse_entry(plan, done)}),
         **extra,
     }
+
+
+def _reuse_entry(plan: _MotionPlan, done: Sequence[ShardRecord]) -> dict[str, Any]:
+    """The manifest's ``reuse``: the source, and the rows of the done shards by what was
+    done (a shard without reuse counts: labelled in full)."""
+    totals = dict.fromkeys(("copied", "earlier", "relabelled", "checked", "mismatches"), 0)
+    full = 0
+    for record in done:
+        if record.reuse is None:
+            full += record.rows
+        else:
+            for key in totals:
+                totals[key] += record.reuse.get(key, 0)
+    assert plan.reuse is not None
+    return {**plan.reuse, "rows": totals, "rows_labelled_in_full": full}
 
 
 __all__ = [
     "FAILED_SHARDS_LIMIT",
     "MAX_RETRIES",
+    "META_REUSE",
     "WORKER_ENV",
     "Featuriser",
     "GenerationError",

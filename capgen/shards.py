@@ -160,7 +160,7 @@ def build_shard_table(
     for j, name in enumerate(feature_names):
         columns[name] = features[:, j]
     columns["stance_foot"] = [p.stance_foot for p in problems]
-    raw = np.array([_raw_values(p) for p in problems], dtype=float).reshape(n, -1)
+    raw = np.array([raw_values(p) for p in problems], dtype=float).reshape(n, -1)
     for j, name in enumerate(raw_column_names(problems[0].motion.value)[1:] if n else []):
         columns[name] = raw[:, j]
     columns["captured"] = [r.captured for r in results]
@@ -174,7 +174,8 @@ def build_shard_table(
     return table.replace_schema_metadata({k: str(v) for k, v in metadata.items()})
 
 
-def _raw_values(problem: CaptureProblem) -> list[float]:
+def raw_values(problem: CaptureProblem) -> list[float]:
+    """A problem's raw fields in the order of :func:`raw_column_names` (after ``stance_foot``)."""
     values = [
         *problem.stance_foot_pose,
         *problem.com_position,
@@ -516,6 +517,7 @@ __all__ = [
     "make_dirs_durable",
     "motion_dirs",
     "raw_column_names",
+    "raw_values",
     "read_manifest",
     "remove_stale_temporaries",
     "sample_ids",

@@ -21,6 +21,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.robot import RobotConfig, load_robot_config, robot_config_from_dict
 
 #: The repository's ``conf`` folder, as an absolute path: Hydra reads a relative
@@ -145,6 +146,15 @@ class GenerateConfig:
         robot: Robot config: a mapping (Hydra group ``robot``), a name or a YAML path.
         qp_backend: QP solver of the centroidal problems, ``piqp`` or ``proxsuite``.
         dt: Knot spacing of the optimiser [s].
+        max_iterations: The optimiser's iteration budget: dynamics/kinematics iterations
+            at most (``KinoDynamicSettings``, as the next two) [-].
+        torque_slack: Iterate on while the largest joint torque is over its limit by at
+            most this factor [-].
+        consensus_slack: Iterate on while every consensus error is within this many
+            times its tolerance [-].
+        reuse: A dataset folder labelled with the same settings but a budget at most this
+            one: its labels that this budget reproduces are copied, the others labelled
+            again (:mod:`capgen.reuse`); ``null``: label every sample.
         max_in_flight: Ray tasks in flight at most (``null``: twice the cluster's CPUs).
         progress: Show the progress bar.
         ray: Ray settings.
@@ -159,6 +169,10 @@ class GenerateConfig:
     robot: Any = "talos"
     qp_backend: str = "piqp"
     dt: float = 0.1  # [s]
+    max_iterations: int = KinoDynamicSettings.max_iterations
+    torque_slack: float = KinoDynamicSettings.torque_slack
+    consensus_slack: float = KinoDynamicSettings.consensus_slack
+    reuse: str | None = None
     max_in_flight: int | None = None
     progress: bool = True
     ray: RayConfig = field(default_factory=RayConfig)

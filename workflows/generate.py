@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import asdict, replace
@@ -58,7 +59,21 @@ def generation_settings(cfg: GenerateConfig) -> list[GenerationSettings]:
     """One :class:`GenerationSettings` per motion of the config (``all``: the four)."""
     motions = list(MOTIONS) if cfg.motion == "all" else [cfg.motion]
     robot = robot_config_of(cfg.robot)
-    capture = CaptureSettings(dt=cfg.dt, optimizer=KinoDynamicSettings(qp_backend=cfg.qp_backend))
+    for name in ("max_iterations", "torque_slack", "consensus_slack"):
+        value = getattr(cfg, name)
+        least = 1.0 if name != "max_iterations" else KinoDynamicSettings.min_iterations
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= least):
+            raise ValueError(
+                f"{name}: {value!r} is not a number >= {least:g}; e.g. {name}="
+                f"{getattr(KinoDynamicSettings, name)} (the default)"
+            )
+    optimizer = KinoDynamicSettings(
+        qp_backend=cfg.qp_backend,
+        max_iterations=cfg.max_iterations,
+        torque_slack=cfg.torque_slack,
+        consensus_slack=cfg.consensus_slack,
+    )
+    capture = CaptureSettings(dt=cfg.dt, optimizer=optimizer)
     return [
         GenerationSettings(
             motion=m,
@@ -192,6 +207,7 @@ def _run_locked(
                         "generate_motions": [s.motion for s in settings],
                     },
                     lock=False,
+                    reuse=cfg.reuse,
                 )
             except BaseException as e:
                 _log_partial(Path(cfg.out), settings, sampler, featuriser, e)
@@ -361,6 +377,7 @@ def _absolute(cfg: GenerateConfig, cwd: Path) -> GenerateConfig:
     return replace(
         cfg,
         out=str((cwd / cfg.out).resolve()),
+        reuse=None if cfg.reuse is None else str((cwd / cfg.reuse).resolve()),
         mlflow=replace(cfg.mlflow, tracking_uri=uri),
     )
 

@@ -38,6 +38,7 @@ from capgen.generation import (
     folder_locks,
     generate,
 )
+from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.shards import (
     MANIFEST_NAME,
     Problem,
@@ -73,6 +74,10 @@ def settings_from_manifest(manifest: Mapping[str, Any]) -> GenerationSettings:
         robot=dict(plain["robot"]),
         qp_backend=str(plain["qp_backend"]),
         dt=float(plain["dt"]),
+        # absent from manifests written before the budget was a setting: the defaults then
+        max_iterations=int(plain.get("max_iterations", KinoDynamicSettings.max_iterations)),
+        torque_slack=float(plain.get("torque_slack", KinoDynamicSettings.torque_slack)),
+        consensus_slack=float(plain.get("consensus_slack", KinoDynamicSettings.consensus_slack)),
     )
     return generation_settings(cfg)[0]
 

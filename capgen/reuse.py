@@ -1,0 +1,143 @@
+"""Reuse the labels of a dataset labelled with a smaller iteration budget.
+
+The kino-dynamic optimiser (:mod:`capgen.kinodynamics.optimizer`) stops iterating when
+dynamics and kinematics agree with no torque near miss, or when they are too far apart to
+agree; its *iteration budget* is ``max_iterations``, ``torque_slack`` and
+``consensus_slack`` (:data:`BUDGET_FIELDS`). A larger budget iterates on exactly where the
+smaller one stopped: each iteration depends only on the ones before it, and the larger
+budget's "go on" condition contains the smaller one's (a near miss up to a larger factor, a
+consensus gap up to a larger factor, more iterations). So an attempt the smaller budget
+decided before its loop stopped (the initial state, a swing pose that cannot be reached, a
+dynamics pass that cannot come to rest, a failed solver, or a motion that passed every
+check) comes out the same; only the verdicts read after the loop stops can change
+(:data:`BUDGET_REASONS`: ``kinematics_unreachable``, ``no_consensus``, ``torque_limit``).
+
+The labeler keeps, of a one-step problem's touch-down attempts, the first capture, else the
+attempt that got furthest through the checks, and these three reasons are the furthest a
+failed attempt gets. Hence, per stored row (:func:`reuse_action`):
+
+- not captured, reason outside :data:`BUDGET_REASONS`: no attempt can change: copied;
+- captured at the first touch-down time (or zero-step): copied;
+- captured at a later touch-down time: an earlier attempt may now capture, so only the
+  earlier touch-down times are tried (``earlier``), the stored capture kept if none does;
+- a reason in :data:`BUDGET_REASONS`, or undecided (``captured`` null): labelled again.
+
+The rest of a dataset's settings must be the same (:func:`check_reusable`), and so must the
+labeler's code: that cannot be read from a manifest, so every :data:`REUSE_CHECK_EVERY`-th
+copied row is labelled again and compared, and a disagreement is counted (and the new label
+kept). ``cap-generate reuse=DIR`` uses this to give a dataset a larger budget in a fraction
+of a full labelling's time (only the rows whose label can change are labelled again).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from capgen.errors import CapgenError
+
+#: Fields of ``KinoDynamicSettings`` (``settings.capture.optimizer``) a reusing run may raise.
+BUDGET_FIELDS: tuple[str, ...] = ("max_iterations", "torque_slack", "consensus_slack")
+#: Stored reasons whose label a larger iteration budget can change.
+BUDGET_REASONS: frozenset[str] = frozenset(
+    {"kinematics_unreachable", "no_consensus", "torque_limit"}
+)
+#: Every this-many-th copied row of a shard is labelled again and compared (the check that
+#: the source was labelled by the same labeler code) [-].
+REUSE_CHECK_EVERY = 50
+#: Settings that may differ from the source's besides the budget: they change no label
+#: (``samples``: a longer or shorter dataset of the same shards).
+_FREE_FIELDS = frozenset({"samples"})
+
+ReuseAction = Literal["copy", "earlier", "relabel"]
+
+
+class ReuseError(CapgenError):
+    """A source dataset whose labels cannot be reused for this run's settings."""
+
+
+@dataclass(frozen=True)
+class StoredLabel:
+    """The label columns of one stored row."""
+
+    captured: bool | None
+    reason: str
+    touchdown_s: float | None
+    solve_ms: float
+
+
+def reuse_action(label: StoredLabel, touchdown_times: Sequence[float]) -> ReuseAction:
+    """What a larger budget must do with a stored row (see the module docstring)."""
+    if label.captured is None or label.reason in BUDGET_REASONS:
+        return "relabel"
+    touchdown = label.touchdown_s
+    if label.captured and touchdown is not None and earlier_touchdowns(touchdown, touchdown_times):
+        return "earlier"
+    return "copy"
+
+
+def earlier_touchdowns(touchdown_s: float, touchdown_times: Sequence[float]) -> tuple[float, ...]:
+    """The touch-down times the labeler tries before ``touchdown_s``, in its order."""
+    return tuple(t for t in touchdown_times if t < touchdown_s - 1e-9)
+
+
+def check_reusable(source: Mapping[str, Any], settings: Mapping[str, Any], where: str) -> None:
+    """Refuse a source manifest whose labels a run of ``settings`` (``asdict`` of its
+    ``GenerationSettings``) cannot reuse: any difference but ``samples`` and a budget field
+    raised (:data:`BUDGET_FIELDS`) is named, with what to do. ``where``: the source folder
+    (for the message)."""
+    stored = source.get("settings")
+    if not isinstance(stored, Mapping):
+        raise ReuseError(f"reuse: {where} has a manifest without settings; it cannot be reused")
+    as_stored = json.loads(json.dumps(settings))  # tuples as lists, as the manifest has them
+    for path, old, new in _differences(stored, as_stored, ()):
+        name = ".".join(path)
+        if len(path) == 1 and path[0] in _FREE_FIELDS:
+            continue
+        budget = path[:2] == ("capture", "optimizer") and len(path) == 3
+        if budget and path[2] in BUDGET_FIELDS:
+            if isinstance(old, (int, float)) and isinstance(new, (int, float)) and new >= old:
+                continue
+            raise ReuseError(
+                f"reuse: {where} was labelled with {name}={old}, this run has {new}: a "
+                "smaller iteration budget can change any label; reuse only a dataset of a "
+                "budget at most this run's, or generate without reuse"
+            )
+        raise ReuseError(
+            f"reuse: {where} was labelled with {name}={_short(old)}, this run has "
+            f"{_short(new)}: only a "
+            f"larger iteration budget ({', '.join(BUDGET_FIELDS)}) keeps labels; set {name} "
+            "as the source had it, or generate without reuse"
+        )
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _differences(
+    old: Any, new: Any, path: tuple[str, ...]
+) -> list[tuple[tuple[str, ...], Any, Any]]:
+    """``(path, old, new)`` of every leaf where two JSON trees differ (a list is a leaf)."""
+    if isinstance(old, Mapping) and isinstance(new, Mapping):
+        found = []
+        for key in sorted(set(old) | set(new)):
+            found += _differences(old.get(key), new.get(key), (*path, str(key)))
+        return found
+    return [] if old == new else [(path, old, new)]
+
+
+__all__ = [
+    "BUDGET_FIELDS",
+    "BUDGET_REASONS",
+    "REUSE_CHECK_EVERY",
+    "ReuseAction",
+    "ReuseError",
+    "StoredLabel",
+    "check_reusable",
+    "earlier_touchdowns",
+    "reuse_action",
+]
