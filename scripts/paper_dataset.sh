@@ -3,8 +3,14 @@
 # 100,000-sample training set (seed 0) per capture motion, labelled by a frozen clone of this
 # repository so that the labels of one data set all come from one commit.
 #
-#   scripts/paper_dataset.sh DATA_ROOT [REV]      # REV defaults to this checkout's HEAD
-#   nohup setsid scripts/paper_dataset.sh /work/data/capture-v6 9528b44 >> run.log 2>&1 &
+#   scripts/paper_dataset.sh DATA_ROOT [REV [REUSE_ROOT]]   # REV defaults to this checkout's HEAD
+#   nohup setsid scripts/paper_dataset.sh /work/data/capture-v8 f5eeee6 /work/data/capture-v7 \
+#     >> run.log 2>&1 < /dev/null &
+#
+# With REUSE_ROOT (a data set of the same samples labelled with a smaller iteration budget,
+# e.g. an earlier run of this script), each step passes reuse=REUSE_ROOT/<split>: only the
+# rows whose label the budget below can change are labelled again (capgen/reuse.py), and the
+# shards REUSE_ROOT lacks are labelled in full.
 #
 # Layout: DATA_ROOT/code (the clone at REV with its own .venv), DATA_ROOT/{test,train}/<motion>/,
 # DATA_ROOT/mlflow.db (experiment capgen). Every step is resumable: rerun the same command after
@@ -12,9 +18,13 @@
 # than REV is refused (a data set must not mix labeler versions).
 set -euo pipefail
 
-if [[ $# -lt 1 || $# -gt 2 ]]; then
-  echo "usage: $0 DATA_ROOT [REV]" >&2
+if [[ $# -lt 1 || $# -gt 3 ]]; then
+  echo "usage: $0 DATA_ROOT [REV [REUSE_ROOT]]" >&2
   exit 2
+fi
+reuse_root=""
+if [[ $# -eq 3 ]]; then
+  reuse_root="$(cd "$3" && pwd)" || { echo "error: REUSE_ROOT $3 is not a folder" >&2; exit 2; }
 fi
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 root="$(mkdir -p "$1" && cd "$1" && pwd)"
@@ -37,6 +47,11 @@ fi
 make -C "$code" venv >/dev/null
 
 py="$code/.venv/bin/python"
+# The optimiser's iteration budget of this data set (labeler v8, docs/results.md): iterating
+# on while a torque is over its limit or the consensus is within 5 tolerances, up to 20
+# iterations, turns 17 % of the one-step foot's and 75 % of the same-side palm's
+# torque_limit test rows into captures that pass every check.
+budget=(max_iterations=20 torque_slack=10 consensus_slack=5)
 tracking="sqlite:///$root/mlflow.db"
 # Each motion's test set before its training set. The one-step foot first (the planner's main
 # option; a zero-step model is already shipped), then the palms' and zero-step's test sets,
@@ -58,8 +73,12 @@ cd "$root"
 for step in "${steps[@]}"; do
   read -r split motion seed samples <<<"$step"
   echo "$(date -u +%FT%TZ) $split $motion: $samples samples, seed $seed, code ${rev:0:7}"
+  reuse=()
+  if [[ -n "$reuse_root" && -d "$reuse_root/$split/$motion" ]]; then
+    reuse=(reuse="$reuse_root/$split")
+  fi
   "$py" -m workflows.generate motion="$motion" samples="$samples" seed="$seed" \
-    out="$root/$split" mlflow.tracking_uri="$tracking"
+    out="$root/$split" mlflow.tracking_uri="$tracking" "${budget[@]}" "${reuse[@]}"
   # Validate this motion only: a later motion of the same split may be partial.
   "$py" -m workflows.validate out="$root/$split/$motion"
 done
