@@ -14,9 +14,9 @@ shard_size: 200           # [-] samples per shard = per Ray task
 out: data/generated       # shards go to <out>/<motion>/part-*.parquet (relative to the current folder)
 qp_backend: piqp          # piqp | proxsuite
 dt: 0.1                   # [s] knot spacing
-max_iterations: 5         # [-] the optimiser's iteration budget: iterations at most,
-torque_slack: 1.1         # [-]   iterate on while a joint torque is over its limit by at most this factor,
-consensus_slack: 2.0      # [-]   and while the consensus errors are within this many tolerances
+max_iterations: 20        # [-] the optimiser's iteration budget: iterations at most,
+torque_slack: 10.0        # [-]   iterate on while a joint torque is over its limit by at most this factor,
+consensus_slack: 5.0      # [-]   and while the consensus errors are within this many tolerances
 reuse: null               # a dataset of these settings with a budget at most this one: copy the labels
                           #   this budget reproduces, label the rest (capgen/reuse.py); null: label all
 max_in_flight: null       # [-] Ray tasks in flight; null: 2x the cluster's CPUs

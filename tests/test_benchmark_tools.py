@@ -207,11 +207,11 @@ def test_relabel_settings_overrides_are_typed_by_the_dataclass_defaults() -> Non
     with_settings = _module("relabel").with_settings
     base = CaptureSettings()
     changed = with_settings(
-        base, ["optimizer.max_iterations=10", "optimizer.check_torques=false", "dt=0.1"]
+        base, ["optimizer.max_iterations=30", "optimizer.check_torques=false", "dt=0.1"]
     )
-    assert changed.optimizer.max_iterations == 10 and changed.optimizer.check_torques is False
+    assert changed.optimizer.max_iterations == 30 and changed.optimizer.check_torques is False
     assert changed.optimizer.tol_touchdown == base.optimizer.tol_touchdown  # the rest untouched
-    assert base.optimizer.max_iterations == 5  # not modified in place
+    assert base.optimizer.max_iterations == 20  # not modified in place
     # a float field whose default is written as an int takes any number
     assert (
         with_settings(base, ["optimizer.kinematics.w_com=50.5"]).optimizer.kinematics.w_com == 50.5

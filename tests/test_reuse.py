@@ -21,7 +21,6 @@ from ray_fixtures import ray_session, standin_sampler
 
 from capgen.generation import GenerationError, GenerationSettings, config_hash, generate
 from capgen.generation import default_featuriser as featuriser_of
-from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.reuse import ReuseError, StoredLabel, check_reusable, reuse_action
 from capgen.robot import load_robot_config
 from capgen.shards import (
@@ -40,9 +39,13 @@ __all__ = ["ray_session"]  # fixture, re-exported for pytest
 TALOS = load_robot_config("talos")
 LABELS = ["sample_id", "captured", "reason", "touchdown_s"]
 TIMES = (0.2, 0.4, 0.6)
+#: Labeler v7's iteration budget (smaller than the default).
+SMALL = {"max_iterations": 5, "torque_slack": 1.1, "consensus_slack": 2.0}
 
 
 def _foot(budget: dict[str, Any] | None = None, samples: int = 6) -> GenerationSettings:
+    """Six one-step foot samples (seed 21, shards of 2) with ``budget`` (default: the
+    default budget)."""
     settings = GenerationSettings("one_step_foot", samples, 21, TALOS, shard_size=2)
     optimizer = replace(settings.capture.optimizer, **(budget or {}))
     return replace(settings, capture=replace(settings.capture, optimizer=optimizer))
@@ -75,22 +78,24 @@ def test_what_a_larger_budget_must_label_again(
 
 
 def test_only_a_larger_budget_and_the_sample_count_may_differ_from_the_source() -> None:
-    source = {"settings": json.loads(json.dumps(asdict(_foot())))}  # as a manifest holds it
-    check_reusable(source, asdict(_foot()), "src")
-    check_reusable(source, asdict(_foot({"max_iterations": 20, "torque_slack": 10.0})), "src")
-    check_reusable(source, asdict(_foot(samples=8)), "src")
+    source = {"settings": json.loads(json.dumps(asdict(_foot(SMALL))))}  # as a manifest has it
+    check_reusable(source, asdict(_foot(SMALL)), "src")
+    check_reusable(source, asdict(_foot()), "src")  # the default budget is larger
+    check_reusable(source, asdict(_foot({**SMALL, "max_iterations": 6})), "src")
+    check_reusable(source, asdict(_foot(SMALL, samples=8)), "src")
     with pytest.raises(ReuseError, match=r"capture\.optimizer\.max_iterations=5, this run has 4"):
-        check_reusable(source, asdict(_foot({"max_iterations": 4})), "src")
+        check_reusable(source, asdict(_foot({**SMALL, "max_iterations": 4})), "src")
     with pytest.raises(ReuseError, match=r"capture\.optimizer\.tol_touchdown=0\.01"):
-        check_reusable(source, asdict(_foot({"tol_touchdown": 0.02})), "src")
-    other = replace(_foot(), capture=replace(_foot().capture, touchdown_times=(0.2, 0.4)))
+        check_reusable(source, asdict(_foot({**SMALL, "tol_touchdown": 0.02})), "src")
+    small = _foot(SMALL)
+    other = replace(small, capture=replace(small.capture, touchdown_times=(0.2, 0.4)))
     with pytest.raises(
         ReuseError,
         match=r"capture\.touchdown_times=\[0\.2, 0\.4, 0\.6\], this run has \[0\.2, 0\.4\]",
     ):
         check_reusable(source, asdict(other), "src")
     with pytest.raises(ReuseError, match="seed=21"):
-        check_reusable(source, asdict(replace(_foot(), seed=3)), "src")
+        check_reusable(source, asdict(replace(small, seed=3)), "src")
 
 
 def _tamper(motion_dir: Path, index: int, row: int, **values: object) -> None:
@@ -112,8 +117,7 @@ def _tamper(motion_dir: Path, index: int, row: int, **values: object) -> None:
 
 
 def test_reuse_gives_the_dataset_a_full_labelling_gives(ray_session: str, tmp_path: Path) -> None:
-    budget = {"max_iterations": 8, "torque_slack": 3.0, "consensus_slack": 3.0}
-    generate([_foot()], tmp_path / "small", progress=False)
+    generate([_foot(SMALL)], tmp_path / "small", progress=False)
     source = tmp_path / "small" / "one_step_foot"
     stored = _labels(tmp_path / "small").to_pylist()
     # shard 0: a row the source "called" torque_limit must be labelled again
@@ -133,8 +137,8 @@ def test_reuse_gives_the_dataset_a_full_labelling_gives(ray_session: str, tmp_pa
     _tamper(source, 1, first, captured=False, reason=wrong, touchdown_s=None)
     # shard 2: missing from the source, so labelled in full
     (source / "part-00002.parquet").unlink()
-    summary = generate([_foot(budget)], tmp_path / "big", progress=False, reuse=tmp_path / "small")
-    generate([_foot(budget)], tmp_path / "fresh", progress=False)
+    summary = generate([_foot()], tmp_path / "big", progress=False, reuse=tmp_path / "small")
+    generate([_foot()], tmp_path / "fresh", progress=False)
     assert validate_dataset(tmp_path / "big") == []
     assert _labels(tmp_path / "big").equals(_labels(tmp_path / "fresh"))
     manifest = read_manifest(tmp_path / "big" / "one_step_foot")
@@ -152,7 +156,7 @@ def test_reuse_gives_the_dataset_a_full_labelling_gives(ray_session: str, tmp_pa
     shard_counts = [s["reuse"] for s in manifest["shards"]]
     assert shard_counts[2] is None and shard_counts[1]["mismatches"] == 1
     # resumed, the kept shards keep their counts
-    again = generate([_foot(budget)], tmp_path / "big", progress=False, reuse=tmp_path / "small")
+    again = generate([_foot()], tmp_path / "big", progress=False, reuse=tmp_path / "small")
     assert again.motions[0].skipped == (0, 1, 2)
     assert read_manifest(tmp_path / "big" / "one_step_foot")["reuse"] == reuse
 
@@ -164,7 +168,7 @@ def test_a_source_that_cannot_be_reused_is_refused(ray_session: str, tmp_path: P
         zero,
         capture=replace(zero.capture, optimizer=replace(zero.capture.optimizer, max_iterations=4)),
     )
-    with pytest.raises(ReuseError, match=r"max_iterations=5, this run has 4"):
+    with pytest.raises(ReuseError, match=r"max_iterations=20, this run has 4"):
         generate([smaller], tmp_path / "out", sampler=standin_sampler(), progress=False,
                  reuse=tmp_path / "src")  # fmt: skip
     with pytest.raises(GenerationError, match="is this run's own folder"):
@@ -185,7 +189,9 @@ def test_the_cli_reuses_and_a_repair_keeps_the_budget(ray_session: str, tmp_path
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     base = GenerateConfig(samples=4, seed=2, shard_size=2, progress=False)
     base = replace(base, mlflow=MlflowConfig(tracking_uri=uri))
-    generate_cli.run(replace(base, out=str(tmp_path / "a")), sampler=standin_sampler())
+    generate_cli.run(
+        replace(base, out=str(tmp_path / "a"), max_iterations=5), sampler=standin_sampler()
+    )
     bigger = replace(base, out=str(tmp_path / "b"), max_iterations=7, reuse=str(tmp_path / "a"))
     summary = generate_cli.run(bigger, sampler=standin_sampler())
     manifest = read_manifest(tmp_path / "b" / "zero_step")
@@ -207,8 +213,8 @@ def test_the_cli_reuses_and_a_repair_keeps_the_budget(ray_session: str, tmp_path
     old = dict(manifest, generate_config=dict(manifest["generate_config"]))
     for name in ("max_iterations", "torque_slack", "consensus_slack", "reuse"):
         old["generate_config"].pop(name)
-    defaults = validate_cli.settings_from_manifest(old).capture.optimizer
-    assert defaults.max_iterations == KinoDynamicSettings().max_iterations
+    legacy = validate_cli.settings_from_manifest(old).capture.optimizer
+    assert (legacy.max_iterations, legacy.torque_slack, legacy.consensus_slack) == (5, 1.1, 2.0)
     with pytest.raises(ValueError, match=r"max_iterations: 2 is not a number >= 3"):
         generate_cli.run(replace(base, out=str(tmp_path / "c"), max_iterations=2))
     with pytest.raises(ValueError, match=r"torque_slack: 0\.5 is not a number >= 1"):

@@ -38,7 +38,6 @@ from capgen.generation import (
     folder_locks,
     generate,
 )
-from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.shards import (
     MANIFEST_NAME,
     Problem,
@@ -57,6 +56,10 @@ from workflows.generate import (
     log_generation_summary,
 )
 
+#: ``max_iterations``, ``torque_slack``, ``consensus_slack`` of every dataset whose manifest
+#: does not record them (written before the budget was a cap-generate setting: labeler v7).
+BUDGET_BEFORE_SETTING = (5, 1.1, 2.0)
+
 
 def settings_from_manifest(manifest: Mapping[str, Any]) -> GenerationSettings:
     """The generation settings a manifest was written with (from its ``generate_config``)."""
@@ -74,10 +77,9 @@ def settings_from_manifest(manifest: Mapping[str, Any]) -> GenerationSettings:
         robot=dict(plain["robot"]),
         qp_backend=str(plain["qp_backend"]),
         dt=float(plain["dt"]),
-        # absent from manifests written before the budget was a setting: the defaults then
-        max_iterations=int(plain.get("max_iterations", KinoDynamicSettings.max_iterations)),
-        torque_slack=float(plain.get("torque_slack", KinoDynamicSettings.torque_slack)),
-        consensus_slack=float(plain.get("consensus_slack", KinoDynamicSettings.consensus_slack)),
+        max_iterations=int(plain.get("max_iterations", BUDGET_BEFORE_SETTING[0])),
+        torque_slack=float(plain.get("torque_slack", BUDGET_BEFORE_SETTING[1])),
+        consensus_slack=float(plain.get("consensus_slack", BUDGET_BEFORE_SETTING[2])),
     )
     return generation_settings(cfg)[0]
 

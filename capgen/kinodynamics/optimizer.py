@@ -72,10 +72,17 @@ class KinoDynamicSettings:
         centroidal: Centroidal SQP settings (friction, weights, trust region).
         kinematics: Whole-body kinematics settings.
         min_iterations: Dynamics/kinematics iterations at least (paper: 3).
-        max_iterations: Iterations at most while consensus is not reached.
+        max_iterations: Iterations at most while consensus is not reached or a torque is
+            over its limit. ``max_iterations``, ``consensus_slack`` and ``torque_slack`` are
+            the *iteration budget*; labeler v8 raised it from 5 / 2 / 1.1 (v7) to 20 / 5 /
+            10: on the v7 test sets 68 of the one-step foot's 394 ``torque_limit``,
+            ``no_consensus`` and ``kinematics_unreachable`` rows, 30 of 40 same-side palm
+            ``torque_limit`` and 13 of 40 ``no_consensus`` rows then capture, passing every
+            check; no other row changes (docs/results.md). A dataset of a smaller budget is
+            brought to a larger one by labelling only those rows again
+            (:mod:`capgen.reuse`).
         consensus_slack: Past ``min_iterations``, iterate on only while every consensus error
-            is within this many times its tolerance (in a sample of 120 problems every capture
-            was decided at iteration 3; far-apart ones never closed the gap).
+            is within this many times its tolerance (far-apart ones never close the gap).
         qp_backend: ``piqp`` or ``proxsuite`` for the centroidal QPs.
         tol_initial_com: Largest CoM error of the fitted initial state [m].
         tol_initial_contact: Largest contact error of the fitted initial state [m, rad].
@@ -104,7 +111,9 @@ class KinoDynamicSettings:
         torque_slack: Past ``min_iterations``, iterate on (up to ``max_iterations``) while
             the motion's largest joint torque is over its limit by at most this factor, even
             when dynamics and kinematics agree: the torque rows are linearised about the
-            previous motion, and the next iteration's rows often remove a near miss.
+            previous motion, and the next iterations' rows often bring it within the limit
+            (the foot's ``torque_limit`` test rows were 1.13-2.07x over, 10 %-90 %, mostly
+            at the shoulders' 22 N m roll joints).
         early_exit: Stop after the first dynamics pass when it cannot come to rest: later
             passes only change its cost (tracking), never its constraints.
     """
@@ -112,8 +121,8 @@ class KinoDynamicSettings:
     centroidal: CentroidalSettings = field(default_factory=CentroidalSettings)
     kinematics: KinematicsSettings = field(default_factory=KinematicsSettings)
     min_iterations: int = 3
-    max_iterations: int = 5
-    consensus_slack: float = 2.0
+    max_iterations: int = 20
+    consensus_slack: float = 5.0
     qp_backend: str = "piqp"
     tol_initial_com: float = 5e-3
     tol_initial_contact: float = 5e-3
@@ -130,7 +139,7 @@ class KinoDynamicSettings:
     torque_constraints: bool = True
     torque_row_threshold: float = 0.8
     torque_row_margin: float = 0.95
-    torque_slack: float = 1.1
+    torque_slack: float = 10.0
     early_exit: bool = True
 
     def __post_init__(self) -> None:

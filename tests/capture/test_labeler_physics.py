@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -20,6 +21,10 @@ from capgen.robot import RobotModel, load_robot, load_robot_config
 
 FOOT = [0.0, 0.085, 0.0, 0.0, 0.0, 0.0]
 COM = [0.0, 0.085, 0.86]
+
+#: Labeler v7's iteration budget (``KinoDynamicSettings`` fields; v8 raised it to 20 / 10 / 5):
+#: the tests of a mechanism that v8's extra iterations would also rescue run at it.
+V7_BUDGET: dict[str, Any] = {"max_iterations": 5, "torque_slack": 1.1, "consensus_slack": 2.0}
 
 
 def _zero_step(
@@ -380,7 +385,9 @@ def test_arm_torques_of_a_step_are_held_by_the_knot_torque_rows(
     """A one-step foot sample of the test set (``one_step_foot-1000-00015-0054``) that labeler
     v3.2 rejected as ``torque_limit`` at 1.98x a limit: the accelerations the kinematics chose
     needed torques no contact force could supply. With the joint-torque rows in the knot QPs
-    (``KinematicsSettings.torque_rows``) the same step captures within the limits."""
+    (``KinematicsSettings.torque_rows``) the same step captures within the limits. Both run at
+    labeler v7's iteration budget (:data:`V7_BUDGET`): v8's larger budget iterates on past the
+    torque miss, so the rows' effect is shown where they alone decide."""
     problem = {
         "motion": "one_step_foot",
         "stance_foot": "left",
@@ -395,14 +402,16 @@ def test_arm_torques_of_a_step_are_held_by_the_knot_torque_rows(
             0.3531108415850337, -0.0495860073711487, 1.9323122075403127,
         ],
     }  # fmt: skip
-    default = KinoDynamicSettings()
+    v7 = KinoDynamicSettings(**V7_BUDGET)
     without_rows = dataclasses.replace(
-        default, kinematics=dataclasses.replace(default.kinematics, torque_rows=False)
+        v7, kinematics=dataclasses.replace(v7.kinematics, torque_rows=False)
     )
     old = CaptureLabeler(
         labeler.robot, dataclasses.replace(CaptureSettings(), optimizer=without_rows)
     ).label(problem)
-    new = labeler.label(problem)
+    new = CaptureLabeler(labeler.robot, dataclasses.replace(CaptureSettings(), optimizer=v7)).label(
+        problem
+    )
     assert old.reason == "torque_limit" and old.residuals["torque_ratio"] > 1.5
     assert new.captured is True, new.reason
     assert new.residuals["torque_ratio"] <= 1.0
@@ -457,7 +466,9 @@ def test_a_knot_keeps_its_torque_rows_while_its_contacts_drift_less_than_2_mm(
     a knot. When knots drifting more than 0.1 mm were tracked again without their rows
     (labeler v5), a shoulder ended over its torque limit (``torque_limit``); allowed up to
     2 mm (the motion's contact tolerance is 5 mm), the rows stay and the step captures at
-    0.4 s within the torque limits and with its contacts held."""
+    0.4 s within the torque limits and with its contacts held. At labeler v7's iteration
+    budget (:data:`V7_BUDGET`): with v8's the strict labeler also captures, at 0.6 s after 11
+    iterations."""
     from capgen.kinodynamics import whole_body
 
     problem = {
@@ -474,11 +485,12 @@ def test_a_knot_keeps_its_torque_rows_while_its_contacts_drift_less_than_2_mm(
             3.141592653589793, 1.43556573840642, 0.768450644971708,
         ],
     }  # fmt: skip
-    res = labeler.label(problem)
+    v7 = dataclasses.replace(labeler.settings, optimizer=KinoDynamicSettings(**V7_BUDGET))
+    res = CaptureLabeler(labeler.robot, v7).label(problem)
     assert res.captured is True and res.touchdown_s == pytest.approx(0.4)
     assert res.residuals["torque_ratio"] <= 1.0
     assert res.residuals["contact_error"] <= labeler.settings.optimizer.tol_contact
     monkeypatch.setattr(whole_body, "_ROWS_CONTACT_DRIFT", 1e-4)
-    strict = CaptureLabeler(labeler.robot, labeler.settings).label(problem)
+    strict = CaptureLabeler(labeler.robot, v7).label(problem)
     assert strict.captured is False
     assert "torque_limit" in {reason for _, reason in strict.attempts}
