@@ -179,8 +179,14 @@ def config_hash(settings: GenerationSettings, sampler: Sampler, featuriser: Feat
     sampler, the feature layout and the shard layout; not where the data goes, nor Ray or
     MLflow settings (they change no label).
     """
+    return _config_hash_of(asdict(settings), sampler, featuriser)
+
+
+def _config_hash_of(plain: Mapping[str, Any], sampler: Sampler, featuriser: Featuriser) -> str:
+    """:func:`config_hash` of settings given as plain data (``asdict``, or a manifest's
+    ``settings``, which is the same JSON)."""
     payload = {
-        "settings": asdict(settings),
+        "settings": plain,
         "sampler": sampler.name,
         "features": [featuriser.name, featuriser.schema_version],
         "shard_schema_version": shards.SHARD_SCHEMA_VERSION,
@@ -337,9 +343,11 @@ def _reused_results(
 ) -> tuple[list[CaptureResult], dict[str, int]]:
     """The results of a shard's ``problems`` from the ``source`` shard's labels where they
     can be reused (see :mod:`capgen.reuse`), else from ``labeler``; and the counts of rows
-    ``copied``, ``earlier`` (only the earlier touch-down times tried), ``relabelled``,
-    ``checked`` (copies labelled again) and ``mismatches`` (checks that disagreed: the new
-    label is kept)."""
+    ``copied``, ``checked`` (of the rows that could be copied, the first and every
+    ``check_every``-th, labelled again instead), ``earlier`` (only the earlier touch-down
+    times tried) and ``relabelled`` (they add up to the shard's rows), and ``mismatches``
+    (checks that disagreed: then the source's labeler is not this one, and the shard's
+    copies are labelled again, counted as ``relabelled``)."""
     if source.column("sample_id").to_pylist() != list(ids):
         raise GenerationError("reuse: the source shard's sample_id column is not this shard's")
     stored_problems = shards.problems_from_table(source)
@@ -360,6 +368,7 @@ def _reused_results(
     counts = dict.fromkeys(("copied", "earlier", "relabelled", "checked", "mismatches"), 0)
     earlier_labelers: dict[tuple[float, ...], CaptureLabeler] = {}
     results: list[CaptureResult] = []
+    copies: list[int] = []  # rows whose stored label was copied unchecked
     for problem, label in zip(problems, labels, strict=True):
         stored = CaptureResult(label.captured, label.reason, label.touchdown_s, label.solve_ms)
         action = reuse_action(label, times)
@@ -374,9 +383,10 @@ def _reused_results(
                 settings = replace(labeler.settings, touchdown_times=earlier)
                 earlier_labelers[earlier] = CaptureLabeler(labeler.robot, settings)
             result = _label_one(earlier_labelers[earlier], problem)
-            results.append(result if result.captured else stored)
-        elif counts["copied"] % check_every == 0:
-            counts["copied"] += 1
+            # an earlier capture, or an exception (which a full labelling also ends with)
+            ended = result.captured is True or result.reason.startswith(("error:", "invalid:"))
+            results.append(result if ended else stored)
+        elif (counts["copied"] + counts["checked"]) % check_every == 0:
             counts["checked"] += 1
             fresh = _label_one(labeler, problem)
             same = (fresh.captured, fresh.reason, fresh.touchdown_s) == (
@@ -388,7 +398,14 @@ def _reused_results(
             results.append(fresh)
         else:
             counts["copied"] += 1
+            copies.append(len(results))
             results.append(stored)
+    if counts["mismatches"]:
+        # the source's labeler is not this one: none of its labels is trusted
+        for i in copies:
+            results[i] = _label_one(labeler, problems[i])
+        counts["copied"] -= len(copies)
+        counts["relabelled"] += len(copies)
     return results, counts
 
 
@@ -720,17 +737,28 @@ def generate(
             f"max_in_flight: {max_in_flight} is not >= 1; e.g. max_in_flight=4, or null for "
             "twice the cluster's CPUs"
         )
+    sampler = sampler or default_sampler()
+    featuriser = featuriser or default_featuriser()
+    # every source is checked (read only) before any folder is locked or written
+    sources = (
+        {}
+        if reuse is None
+        else {
+            s.motion: _reuse_source(s, Path(out_dir), Path(reuse), sampler, featuriser)
+            for s in settings
+        }
+    )
     with folder_locks(out_dir, motions) if lock else ExitStack():
         return _generate(
             settings,
             Path(out_dir),
-            sampler or default_sampler(),
-            featuriser or default_featuriser(),
+            sampler,
+            featuriser,
             max_in_flight,
             progress,
             dict(manifest_extra or {}),
             manifest_every_s,
-            None if reuse is None else Path(reuse),
+            sources,
         )
 
 
@@ -743,12 +771,14 @@ def _generate(
     progress: bool,
     extra: dict[str, Any],
     manifest_every_s: float,
-    reuse: Path | None,
+    sources: Mapping[str, tuple[Path, Mapping[str, Any]]],
 ) -> GenerationSummary:
     """:func:`generate` once its arguments are checked and its folders locked."""
     t0 = time.perf_counter()
     code = code_version()
-    plans = [_prepare(s, out, sampler, featuriser, code, extra, reuse) for s in settings]
+    plans = [
+        _prepare(s, out, sampler, featuriser, code, extra, sources.get(s.motion)) for s in settings
+    ]
 
     def write_manifest(plan: _MotionPlan) -> None:
         """Rewrite a motion's manifest while the run goes on or fails: a progress record
@@ -784,10 +814,11 @@ def _prepare(
     featuriser: Featuriser,
     code: str,
     extra: Mapping[str, Any],
-    reuse: Path | None = None,
+    reuse: tuple[Path, Mapping[str, Any]] | None = None,
 ) -> _MotionPlan:
     """Plan a motion: clean stale temporaries, check the folder's config, keep valid shards;
-    with ``reuse``, check the source and find its valid shards for the missing ones."""
+    with ``reuse`` (a checked source folder and its manifest, :func:`_reuse_source`), find
+    its valid shards for the missing ones."""
     motion_dir = out / settings.motion
     shards.make_dirs_durable(motion_dir)
     removed = shards.remove_stale_temporaries(motion_dir)
@@ -809,7 +840,9 @@ def _prepare(
             plan.records[spec.index] = record
             plan.skipped.append(spec.index)
     if reuse is not None:
-        _plan_reuse(plan, reuse / settings.motion, featuriser)
+        _plan_reuse(plan, *reuse)
+    elif isinstance(previous_reuse := _previous_reuse(motion_dir), Mapping):
+        plan.reuse = dict(previous_reuse)  # resumed without reuse: the kept shards' source
     # complete already when every shard is there: a later motion of the same run that fails
     # must not leave this one flagged unfinished
     shards.write_json_atomic(
@@ -818,11 +851,19 @@ def _prepare(
     return plan
 
 
-def _plan_reuse(plan: _MotionPlan, source_dir: Path, featuriser: Featuriser) -> None:
-    """Check the source motion folder of a reusing run (:func:`capgen.reuse.check_reusable`)
-    and record, for each shard still to label, the source shard whose labels it may reuse:
-    one of the source's config with the shard's ids whose SHA-256 is the source manifest's."""
-    if source_dir.resolve() == plan.motion_dir.resolve():
+def _reuse_source(
+    settings: GenerationSettings,
+    out: Path,
+    reuse: Path,
+    sampler: Sampler,
+    featuriser: Featuriser,
+) -> tuple[Path, Mapping[str, Any]]:
+    """The source motion folder of a reusing run and its manifest, once checked: another
+    folder than the run's, of the same sampler and featuriser (its config hash recomputed
+    with this run's), with settings that differ at most by a larger budget
+    (:func:`capgen.reuse.check_reusable`)."""
+    source_dir = reuse / settings.motion
+    if source_dir.resolve() == (out / settings.motion).resolve():
         raise GenerationError(
             f"reuse: {source_dir} is this run's own folder; give the folder of the dataset to "
             "reuse and a new out"
@@ -831,18 +872,25 @@ def _plan_reuse(plan: _MotionPlan, source_dir: Path, featuriser: Featuriser) -> 
         manifest = shards.read_manifest(source_dir)
     except shards.ShardError as e:
         raise GenerationError(f"reuse: {e}") from None
-    if manifest.get("feature_schema_version") != featuriser.schema_version:
+    check_reusable(manifest, asdict(settings), str(source_dir))
+    if _config_hash_of(manifest["settings"], sampler, featuriser) != manifest.get("config_hash"):
         raise GenerationError(
-            f"reuse: {source_dir} has feature schema {manifest.get('feature_schema_version')}, "
-            f"this run {featuriser.schema_version}: generate without reuse"
+            f"reuse: {source_dir} was sampled or featurised otherwise than this run samples "
+            f"(sampler {sampler.name}, features {featuriser.name} "
+            f"{featuriser.schema_version}): generate without reuse"
         )
-    check_reusable(manifest, asdict(plan.settings), str(source_dir))
+    return source_dir, manifest
+
+
+def _plan_reuse(plan: _MotionPlan, source_dir: Path, manifest: Mapping[str, Any]) -> None:
+    """Record, for each shard still to label, the source shard whose labels it may reuse:
+    one of the source's config with the shard's ids whose SHA-256 is the source manifest's."""
     entries = {int(e["index"]): e for e in manifest["shards"] if e.get("sha256")}
     for i, spec in enumerate(plan.specs):
         entry = entries.get(spec.index)
         if spec.index in plan.records or entry is None:
             continue
-        path = source_dir / str(entry["file"])
+        path = (source_dir / str(entry["file"])).resolve()
         problem = shards.check_shard(path, plan.columns, spec.ids, str(manifest["config_hash"]))
         if problem is None and shards.file_sha256(path) == entry["sha256"]:
             plan.specs[i] = replace(spec, source=str(path))
@@ -851,6 +899,14 @@ def _plan_reuse(plan: _MotionPlan, source_dir: Path, featuriser: Featuriser) -> 
         "config_hash": manifest["config_hash"],
         "code_versions": manifest.get("code_versions", []),
     }
+
+
+def _previous_reuse(motion_dir: Path) -> object:
+    """The ``reuse`` entry of a motion folder's manifest, if it has one."""
+    try:
+        return shards.read_manifest(motion_dir).get("reuse")
+    except shards.ShardError:
+        return None
 
 
 def _previous_manifest(motion_dir: Path, digest: str) -> dict[int, Mapping[str, Any]]:
@@ -1061,6 +1117,15 @@ def _postfix(plans: Sequence[_MotionPlan]) -> str:
 
 def _finish(plan: _MotionPlan, code: str, extra: Mapping[str, Any]) -> MotionSummary:
     manifest = _manifest(plan, code, extra, complete=True)
+    mismatches = manifest.get("reuse", {}).get("rows", {}).get("mismatches", 0)
+    if mismatches:
+        warnings.warn(
+            f"{plan.motion_dir}: {mismatches} reused label(s) disagreed with this labeler when "
+            "labelled again, so their shards were labelled in full; the source was labelled "
+            "by other labeler code (its manifest's code_versions): generate without reuse",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     path = plan.motion_dir / shards.MANIFEST_NAME
     shards.write_json_atomic(manifest, path)
     totals = manifest["totals"]

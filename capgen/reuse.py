@@ -24,9 +24,12 @@ failed attempt gets. Hence, per stored row (:func:`reuse_action`):
 
 The rest of a dataset's settings must be the same (:func:`check_reusable`), and so must the
 labeler's code: that cannot be read from a manifest, so every :data:`REUSE_CHECK_EVERY`-th
-copied row is labelled again and compared, and a disagreement is counted (and the new label
-kept). ``cap-generate reuse=DIR`` uses this to give a dataset a larger budget in a fraction
-of a full labelling's time (only the rows whose label can change are labelled again).
+copied row is labelled again and compared; a disagreement is counted, and the shard's other
+copies are then labelled again too. The argument needs ``early_exit`` (a dynamics pass that
+cannot come to rest ends the run inside the loop): without it ``dynamics_infeasible`` is a
+verdict after the loop, so reuse is refused. ``cap-generate reuse=DIR`` uses this to give a
+dataset a larger budget in a fraction of a full labelling's time (only the rows whose label
+can change are labelled again). The copied rows keep the source's ``solve_ms``.
 """
 
 from __future__ import annotations
@@ -92,6 +95,11 @@ def check_reusable(source: Mapping[str, Any], settings: Mapping[str, Any], where
     if not isinstance(stored, Mapping):
         raise ReuseError(f"reuse: {where} has a manifest without settings; it cannot be reused")
     as_stored = json.loads(json.dumps(settings))  # tuples as lists, as the manifest has them
+    if not as_stored.get("capture", {}).get("optimizer", {}).get("early_exit", True):
+        raise ReuseError(
+            "reuse: capture.optimizer.early_exit=False: then a larger budget can change any "
+            "dynamics_infeasible label; reuse needs early_exit=True, or generate without reuse"
+        )
     for path, old, new in _differences(stored, as_stored, ()):
         name = ".".join(path)
         if len(path) == 1 and path[0] in _FREE_FIELDS:

@@ -4,7 +4,7 @@
 # repository so that the labels of one data set all come from one commit.
 #
 #   scripts/paper_dataset.sh DATA_ROOT [REV [REUSE_ROOT]]   # REV defaults to this checkout's HEAD
-#   nohup setsid scripts/paper_dataset.sh /work/data/capture-v8 f5eeee6 /work/data/capture-v7 \
+#   nohup setsid scripts/paper_dataset.sh /work/data/capture-v8 4276592 /work/data/capture-v7 \
 #     >> run.log 2>&1 < /dev/null &
 #
 # With REUSE_ROOT (a data set of the same samples labelled with a smaller iteration budget,
@@ -49,8 +49,9 @@ make -C "$code" venv >/dev/null
 py="$code/.venv/bin/python"
 # The optimiser's iteration budget of this data set (labeler v8, docs/results.md): iterating
 # on while a torque is over its limit or the consensus is within 5 tolerances, up to 20
-# iterations, turns 17 % of the one-step foot's and 75 % of the same-side palm's
-# torque_limit test rows into captures that pass every check.
+# iterations, turns 34 of the one-step foot's 110 torque_limit test rows (67 of its 394
+# torque_limit, no_consensus and kinematics_unreachable rows) and 30 of the first 40
+# same-side palm torque_limit rows into captures that pass every check.
 budget=(max_iterations=20 torque_slack=10 consensus_slack=5)
 tracking="sqlite:///$root/mlflow.db"
 # Each motion's test set before its training set. The one-step foot first (the planner's main

@@ -1,8 +1,9 @@
 """Reusing the labels of a smaller iteration budget (``cap-generate reuse=DIR``): the result is
 the dataset a full labelling with the larger budget gives; what cannot be reused is refused.
 
-Real Ray, the real Talos labeler and the default sampler (one-step foot problems, whose
-touch-down attempts exercise every path of :func:`capgen.reuse.reuse_action`).
+Real Ray, the real Talos labeler and the default sampler (one-step foot problems: rows that
+are copied, tried at earlier touch-down times and labelled again; the test asserts it saw
+each).
 """
 
 from __future__ import annotations
@@ -43,10 +44,11 @@ TIMES = (0.2, 0.4, 0.6)
 SMALL = {"max_iterations": 5, "torque_slack": 1.1, "consensus_slack": 2.0}
 
 
-def _foot(budget: dict[str, Any] | None = None, samples: int = 6) -> GenerationSettings:
-    """Six one-step foot samples (seed 21, shards of 2) with ``budget`` (default: the
-    default budget)."""
-    settings = GenerationSettings("one_step_foot", samples, 21, TALOS, shard_size=2)
+def _foot(
+    budget: dict[str, Any] | None = None, samples: int = 6, shard_size: int = 2
+) -> GenerationSettings:
+    """One-step foot samples (seed 21) with ``budget`` (default: the default budget)."""
+    settings = GenerationSettings("one_step_foot", samples, 21, TALOS, shard_size=shard_size)
     optimizer = replace(settings.capture.optimizer, **(budget or {}))
     return replace(settings, capture=replace(settings.capture, optimizer=optimizer))
 
@@ -96,6 +98,9 @@ def test_only_a_larger_budget_and_the_sample_count_may_differ_from_the_source() 
         check_reusable(source, asdict(other), "src")
     with pytest.raises(ReuseError, match="seed=21"):
         check_reusable(source, asdict(replace(small, seed=3)), "src")
+    no_exit = _foot({**SMALL, "early_exit": False})
+    with pytest.raises(ReuseError, match="early_exit=False"):
+        check_reusable({"settings": json.loads(json.dumps(asdict(no_exit)))}, asdict(no_exit), "s")
 
 
 def _tamper(motion_dir: Path, index: int, row: int, **values: object) -> None:
@@ -107,7 +112,8 @@ def _tamper(motion_dir: Path, index: int, row: int, **values: object) -> None:
         column = table.column(name).to_pylist()
         column[row] = value
         position = table.schema.get_field_index(name)
-        table = table.set_column(position, table.schema.field(name), pa.array(column))
+        field = table.schema.field(name)
+        table = table.set_column(position, field, pa.array(column, type=field.type))
     written = write_shard_atomic(table, path)
     manifest = read_manifest(motion_dir)
     for entry in manifest["shards"]:
@@ -117,47 +123,57 @@ def _tamper(motion_dir: Path, index: int, row: int, **values: object) -> None:
 
 
 def test_reuse_gives_the_dataset_a_full_labelling_gives(ray_session: str, tmp_path: Path) -> None:
-    generate([_foot(SMALL)], tmp_path / "small", progress=False)
+    generate([_foot(SMALL, samples=12, shard_size=4)], tmp_path / "small", progress=False)
     source = tmp_path / "small" / "one_step_foot"
     stored = _labels(tmp_path / "small").to_pylist()
-    # shard 0: a row the source "called" torque_limit must be labelled again
-    _tamper(source, 0, 0, captured=False, reason="torque_limit", touchdown_s=None)
-    # shard 1: its first copied row is checked; a wrong stored label is caught and replaced
     actions = [
         reuse_action(StoredLabel(r["captured"], r["reason"], r["touchdown_s"], 0.0), TIMES)
-        for r in stored[2:4]
+        for r in stored
     ]
-    assert "copy" in actions, f"seed 21 no longer gives shard 1 a copied row: {stored[2:4]}"
-    first = actions.index("copy")
-    wrong = (
-        "initial_state_unreachable"
-        if stored[2 + first]["reason"] != "initial_state_unreachable"
-        else "dynamics_infeasible"
-    )
+    # shard 2: a row the source "called" torque_limit is labelled again, the rest as they are
+    _tamper(source, 2, 0, captured=False, reason="torque_limit", touchdown_s=None)
+    assert actions[9:12].count("copy") >= 2, f"seed 21: shard 2 copies one row at most: {actions}"
+    assert "earlier" in actions[4:8], f"seed 21: no later capture in shard 1: {actions}"
+    # shard 1: its first copied row is checked; a wrong stored label is caught, and then the
+    # shard's other copies are not trusted either
+    first = actions[4:8].index("copy")
+    was = stored[4 + first]["reason"]
+    other = "initial_state_unreachable"
+    wrong = "dynamics_infeasible" if was == other else other
     _tamper(source, 1, first, captured=False, reason=wrong, touchdown_s=None)
-    # shard 2: missing from the source, so labelled in full
-    (source / "part-00002.parquet").unlink()
-    summary = generate([_foot()], tmp_path / "big", progress=False, reuse=tmp_path / "small")
-    generate([_foot()], tmp_path / "fresh", progress=False)
+    # shard 0: missing from the source, so labelled in full
+    (source / "part-00000.parquet").unlink()
+    with pytest.warns(RuntimeWarning, match="1 reused label.* disagreed"):
+        summary = generate(
+            [_foot(samples=12, shard_size=4)], tmp_path / "big", progress=False,
+            reuse=tmp_path / "small",
+        )  # fmt: skip
+    generate([_foot(samples=12, shard_size=4)], tmp_path / "fresh", progress=False)
     assert validate_dataset(tmp_path / "big") == []
     assert _labels(tmp_path / "big").equals(_labels(tmp_path / "fresh"))
+    assert not _labels(tmp_path / "small").equals(_labels(tmp_path / "fresh"))
     manifest = read_manifest(tmp_path / "big" / "one_step_foot")
-    assert manifest["config_hash"] == summary.motions[0].config_hash
-    assert (
-        manifest["config_hash"]
-        == read_manifest(tmp_path / "fresh" / "one_step_foot")["config_hash"]
-    )
+    fresh = read_manifest(tmp_path / "fresh" / "one_step_foot")
+    assert manifest["config_hash"] == summary.motions[0].config_hash == fresh["config_hash"]
     reuse = manifest["reuse"]
     assert reuse["source"] == str(source.resolve())
-    assert reuse["rows_labelled_in_full"] == 2
-    rows = reuse["rows"]
-    assert rows["relabelled"] >= 1 and rows["checked"] >= 1 and rows["mismatches"] == 1
-    assert sum(rows[k] for k in ("copied", "earlier", "relabelled")) == 4
-    shard_counts = [s["reuse"] for s in manifest["shards"]]
-    assert shard_counts[2] is None and shard_counts[1]["mismatches"] == 1
-    # resumed, the kept shards keep their counts
-    again = generate([_foot()], tmp_path / "big", progress=False, reuse=tmp_path / "small")
+    assert reuse["rows_labelled_in_full"] == 4
+    zero, one, two = (s["reuse"] for s in manifest["shards"])
+    assert zero is None
+    assert two["relabelled"] >= 1 and two["checked"] == 1 and two["mismatches"] == 0
+    assert two["copied"] >= 1  # a label really copied
+    assert one["mismatches"] == 1 and one["copied"] == 0  # after a mismatch nothing is copied
+    assert one["earlier"] >= 1
+    for counts in (one, two):
+        assert sum(counts[k] for k in ("copied", "checked", "earlier", "relabelled")) == 4
+    # resumed, with reuse or without, the kept shards keep their counts and their source
+    again = generate(
+        [_foot(samples=12, shard_size=4)], tmp_path / "big", progress=False,
+        reuse=tmp_path / "small",
+    )  # fmt: skip
     assert again.motions[0].skipped == (0, 1, 2)
+    assert read_manifest(tmp_path / "big" / "one_step_foot")["reuse"] == reuse
+    generate([_foot(samples=12, shard_size=4)], tmp_path / "big", progress=False)
     assert read_manifest(tmp_path / "big" / "one_step_foot")["reuse"] == reuse
 
 
@@ -181,6 +197,17 @@ def test_a_source_that_cannot_be_reused_is_refused(ray_session: str, tmp_path: P
     with pytest.raises(ReuseError, match="seed=3"):
         generate([replace(zero, seed=4)], tmp_path / "out3", sampler=standin_sampler(),
                  progress=False, reuse=tmp_path / "src")  # fmt: skip
+    # another sampler: the source's config hash, recomputed with it, differs
+    with pytest.raises(GenerationError, match="sampled or featurised otherwise"):
+        generate([zero], tmp_path / "out4", progress=False, reuse=tmp_path / "src")
+    # several motions: every source is checked before any folder is written
+    foot = GenerationSettings("one_step_foot", 4, 3, TALOS, shard_size=2)
+    with pytest.raises(GenerationError, match=r"reuse: .*no manifest"):
+        generate([zero, foot], tmp_path / "out5", sampler=standin_sampler(), progress=False,
+                 reuse=tmp_path / "src")  # fmt: skip
+    assert not (tmp_path / "out5").exists()
+    for folder in ("out", "out2", "out3", "out4"):
+        assert not (tmp_path / folder).exists(), folder
     # nothing of the source was touched
     assert validate_dataset(tmp_path / "src") == []
 
@@ -196,7 +223,8 @@ def test_the_cli_reuses_and_a_repair_keeps_the_budget(ray_session: str, tmp_path
     summary = generate_cli.run(bigger, sampler=standin_sampler())
     manifest = read_manifest(tmp_path / "b" / "zero_step")
     assert manifest["generate_config"]["max_iterations"] == 7
-    assert manifest["reuse"]["rows"]["copied"] + manifest["reuse"]["rows"]["relabelled"] == 4
+    rows = manifest["reuse"]["rows"]
+    assert sum(rows[k] for k in ("copied", "checked", "earlier", "relabelled")) == 4
     client = mlflow.MlflowClient(uri)
     experiment = client.get_experiment_by_name("capgen")
     assert experiment is not None

@@ -75,10 +75,12 @@ class KinoDynamicSettings:
         max_iterations: Iterations at most while consensus is not reached or a torque is
             over its limit. ``max_iterations``, ``consensus_slack`` and ``torque_slack`` are
             the *iteration budget*; labeler v8 raised it from 5 / 2 / 1.1 (v7) to 20 / 5 /
-            10: on the v7 test sets 68 of the one-step foot's 394 ``torque_limit``,
-            ``no_consensus`` and ``kinematics_unreachable`` rows, 30 of 40 same-side palm
-            ``torque_limit`` and 13 of 40 ``no_consensus`` rows then capture, passing every
-            check; no other row changes (docs/results.md). A dataset of a smaller budget is
+            10: on the v7 test sets 67 of the one-step foot's 394 ``torque_limit``,
+            ``no_consensus`` and ``kinematics_unreachable`` rows (one of them undecided, now
+            decided), 30 of the first 40 same-side palm ``torque_limit`` and 13 of 40
+            ``no_consensus`` rows then capture, passing every check; no label outside those
+            rows changes, though 78 captures find an earlier touch-down (docs/benchmarks.md,
+            "Labeler v8"). A dataset of a smaller budget is
             brought to a larger one by labelling only those rows again
             (:mod:`capgen.reuse`).
         consensus_slack: Past ``min_iterations``, iterate on only while every consensus error
