@@ -346,8 +346,8 @@ def _reused_results(
     ``copied``, ``checked`` (of the rows that could be copied, the first and every
     ``check_every``-th, labelled again instead), ``earlier`` (only the earlier touch-down
     times tried) and ``relabelled`` (they add up to the shard's rows), and ``mismatches``
-    (checks that disagreed: then the source's labeler is not this one, and the shard's
-    copies are labelled again, counted as ``relabelled``)."""
+    (checks that disagreed: then the source's labeler is not this one, and every row of the
+    shard that kept a stored label is labelled again, counted as ``relabelled``)."""
     if source.column("sample_id").to_pylist() != list(ids):
         raise GenerationError("reuse: the source shard's sample_id column is not this shard's")
     stored_problems = shards.problems_from_table(source)
@@ -369,6 +369,7 @@ def _reused_results(
     earlier_labelers: dict[tuple[float, ...], CaptureLabeler] = {}
     results: list[CaptureResult] = []
     copies: list[int] = []  # rows whose stored label was copied unchecked
+    kept: list[int] = []  # later captures whose earlier attempts did not capture: stored kept
     for problem, label in zip(problems, labels, strict=True):
         stored = CaptureResult(label.captured, label.reason, label.touchdown_s, label.solve_ms)
         action = reuse_action(label, times)
@@ -385,6 +386,8 @@ def _reused_results(
             result = _label_one(earlier_labelers[earlier], problem)
             # an earlier capture, or an exception (which a full labelling also ends with)
             ended = result.captured is True or result.reason.startswith(("error:", "invalid:"))
+            if not ended:
+                kept.append(len(results))
             results.append(result if ended else stored)
         elif (counts["copied"] + counts["checked"]) % check_every == 0:
             counts["checked"] += 1
@@ -402,10 +405,11 @@ def _reused_results(
             results.append(stored)
     if counts["mismatches"]:
         # the source's labeler is not this one: none of its labels is trusted
-        for i in copies:
+        for i in copies + kept:
             results[i] = _label_one(labeler, problems[i])
         counts["copied"] -= len(copies)
-        counts["relabelled"] += len(copies)
+        counts["earlier"] -= len(kept)
+        counts["relabelled"] += len(copies) + len(kept)
     return results, counts
 
 
@@ -722,7 +726,10 @@ def generate(
     Raises:
         GenerationError: ``out_dir/<motion>`` holds a dataset of another config, or another
             process is writing it.
-        ReuseError: ``reuse`` holds a dataset whose labels this run cannot reuse (named).
+        ReuseError: ``reuse`` holds a dataset whose labels this run cannot reuse: other
+            settings than a larger budget (named), or ``early_exit=False``.
+        GenerationError: also when ``reuse`` is this run's own folder, has no readable
+            manifest, or was sampled or featurised otherwise (:func:`check_reuse_sources`).
         ShardsFailedError: Some shards failed (named with their causes, also in the
             manifests); the shards started were finished and are kept (after
             :data:`FAILED_SHARDS_LIMIT` failures no more are started).
@@ -740,14 +747,7 @@ def generate(
     sampler = sampler or default_sampler()
     featuriser = featuriser or default_featuriser()
     # every source is checked (read only) before any folder is locked or written
-    sources = (
-        {}
-        if reuse is None
-        else {
-            s.motion: _reuse_source(s, Path(out_dir), Path(reuse), sampler, featuriser)
-            for s in settings
-        }
-    )
+    sources = check_reuse_sources(settings, out_dir, reuse, sampler, featuriser)
     with folder_locks(out_dir, motions) if lock else ExitStack():
         return _generate(
             settings,
@@ -849,6 +849,26 @@ def _prepare(
         _manifest(plan, code, extra, complete=True), motion_dir / shards.MANIFEST_NAME
     )
     return plan
+
+
+def check_reuse_sources(
+    settings: Sequence[GenerationSettings],
+    out_dir: Path | str,
+    reuse: Path | str | None,
+    sampler: Sampler | None = None,
+    featuriser: Featuriser | None = None,
+) -> dict[str, tuple[Path, Mapping[str, Any]]]:
+    """Check, reading only, the source motion folder of every motion of a run with
+    ``reuse`` (see :func:`generate`); returns each motion's folder and manifest (none without
+    ``reuse``). A caller that locks the output folders itself calls this first."""
+    if reuse is None:
+        return {}
+    sampler = sampler or default_sampler()
+    featuriser = featuriser or default_featuriser()
+    return {
+        s.motion: _reuse_source(s, Path(out_dir), Path(reuse), sampler, featuriser)
+        for s in settings
+    }
 
 
 def _reuse_source(
@@ -1121,8 +1141,9 @@ def _finish(plan: _MotionPlan, code: str, extra: Mapping[str, Any]) -> MotionSum
     if mismatches:
         warnings.warn(
             f"{plan.motion_dir}: {mismatches} reused label(s) disagreed with this labeler when "
-            "labelled again, so their shards were labelled in full; the source was labelled "
-            "by other labeler code (its manifest's code_versions): generate without reuse",
+            "labelled again, so the rest of their shards' stored labels were labelled again "
+            "too; the source was labelled by other labeler code (its manifest's "
+            "code_versions): generate without reuse",
             RuntimeWarning,
             stacklevel=2,
         )
@@ -1234,6 +1255,7 @@ __all__ = [
     "ShardRecord",
     "ShardSpec",
     "ShardsFailedError",
+    "check_reuse_sources",
     "code_version",
     "config_hash",
     "default_featuriser",

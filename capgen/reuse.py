@@ -23,9 +23,10 @@ failed attempt gets. Hence, per stored row (:func:`reuse_action`):
 - a reason in :data:`BUDGET_REASONS`, or undecided (``captured`` null): labelled again.
 
 The rest of a dataset's settings must be the same (:func:`check_reusable`), and so must the
-labeler's code: that cannot be read from a manifest, so every :data:`REUSE_CHECK_EVERY`-th
-copied row is labelled again and compared; a disagreement is counted, and the shard's other
-copies are then labelled again too. The argument needs ``early_exit`` (a dynamics pass that
+labeler's code: that cannot be read from a manifest, so the first and every
+:data:`REUSE_CHECK_EVERY`-th row that could be copied is labelled again and compared; a
+disagreement is counted, and every other row of the shard that kept a stored label is then
+labelled again too. The argument needs ``early_exit`` (a dynamics pass that
 cannot come to rest ends the run inside the loop): without it ``dynamics_infeasible`` is a
 verdict after the loop, so reuse is refused. ``cap-generate reuse=DIR`` uses this to give a
 dataset a larger budget in a fraction of a full labelling's time (only the rows whose label

@@ -130,10 +130,9 @@ def test_reuse_gives_the_dataset_a_full_labelling_gives(ray_session: str, tmp_pa
         reuse_action(StoredLabel(r["captured"], r["reason"], r["touchdown_s"], 0.0), TIMES)
         for r in stored
     ]
-    # shard 2: a row the source "called" torque_limit is labelled again, the rest as they are
-    _tamper(source, 2, 0, captured=False, reason="torque_limit", touchdown_s=None)
-    assert actions[9:12].count("copy") >= 2, f"seed 21: shard 2 copies one row at most: {actions}"
-    assert "earlier" in actions[4:8], f"seed 21: no later capture in shard 1: {actions}"
+    # shard 0: a row the source "called" torque_limit is labelled again, the rest as they are
+    assert actions[:4] == ["copy", "earlier", "earlier", "copy"], f"seed 21 changed: {actions}"
+    _tamper(source, 0, 1, captured=False, reason="torque_limit", touchdown_s=None)
     # shard 1: its first copied row is checked; a wrong stored label is caught, and then the
     # shard's other copies are not trusted either
     first = actions[4:8].index("copy")
@@ -141,8 +140,8 @@ def test_reuse_gives_the_dataset_a_full_labelling_gives(ray_session: str, tmp_pa
     other = "initial_state_unreachable"
     wrong = "dynamics_infeasible" if was == other else other
     _tamper(source, 1, first, captured=False, reason=wrong, touchdown_s=None)
-    # shard 0: missing from the source, so labelled in full
-    (source / "part-00000.parquet").unlink()
+    # shard 2: missing from the source, so labelled in full
+    (source / "part-00002.parquet").unlink()
     with pytest.warns(RuntimeWarning, match="1 reused label.* disagreed"):
         summary = generate(
             [_foot(samples=12, shard_size=4)], tmp_path / "big", progress=False,
@@ -159,12 +158,11 @@ def test_reuse_gives_the_dataset_a_full_labelling_gives(ray_session: str, tmp_pa
     assert reuse["source"] == str(source.resolve())
     assert reuse["rows_labelled_in_full"] == 4
     zero, one, two = (s["reuse"] for s in manifest["shards"])
-    assert zero is None
-    assert two["relabelled"] >= 1 and two["checked"] == 1 and two["mismatches"] == 0
-    assert two["copied"] >= 1  # a label really copied
-    assert one["mismatches"] == 1 and one["copied"] == 0  # after a mismatch nothing is copied
-    assert one["earlier"] >= 1
-    for counts in (one, two):
+    assert two is None
+    assert zero == {"copied": 1, "checked": 1, "earlier": 1, "relabelled": 1, "mismatches": 0}
+    # after a mismatch no stored label is kept: nothing copied, no stored capture kept
+    assert one["mismatches"] == 1 and one["copied"] == 0 and one["relabelled"] >= 2
+    for counts in (zero, one):
         assert sum(counts[k] for k in ("copied", "checked", "earlier", "relabelled")) == 4
     # resumed, with reuse or without, the kept shards keep their counts and their source
     again = generate(
@@ -248,4 +246,10 @@ def test_the_cli_reuses_and_a_repair_keeps_the_budget(ray_session: str, tmp_path
     with pytest.raises(ValueError, match=r"torque_slack: 0\.5 is not a number >= 1"):
         generate_cli.run(replace(base, out=str(tmp_path / "c"), torque_slack=0.5))
     assert not (tmp_path / "c").exists()
+    # a bad source is refused before any folder, store or run exists
+    refused = replace(base, out=str(tmp_path / "d"), reuse=str(tmp_path / "nothing"))
+    refused = replace(refused, mlflow=MlflowConfig(tracking_uri=f"sqlite:///{tmp_path / 'd.db'}"))
+    with pytest.raises(GenerationError, match=r"reuse: .*no manifest"):
+        generate_cli.run(refused, sampler=standin_sampler())
+    assert not (tmp_path / "d").exists() and not (tmp_path / "d.db").exists()
     assert file_sha256(tmp_path / "a" / "zero_step" / MANIFEST_NAME)  # the source is intact

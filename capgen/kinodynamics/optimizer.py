@@ -76,9 +76,9 @@ class KinoDynamicSettings:
             over its limit. ``max_iterations``, ``consensus_slack`` and ``torque_slack`` are
             the *iteration budget*; labeler v8 raised it from 5 / 2 / 1.1 (v7) to 20 / 5 /
             10: on the v7 test sets 67 of the one-step foot's 394 ``torque_limit``,
-            ``no_consensus`` and ``kinematics_unreachable`` rows (one of them undecided, now
-            decided), 30 of the first 40 same-side palm ``torque_limit`` and 13 of 40
-            ``no_consensus`` rows then capture, passing every check; no label outside those
+            ``no_consensus`` and ``kinematics_unreachable`` rows then capture (and its one
+            undecided row is decided), as do 30 of the first 40 same-side palm
+            ``torque_limit`` and 13 of 40 ``no_consensus`` rows, passing every check; no label outside those
             rows changes, though 78 captures find an earlier touch-down (docs/benchmarks.md,
             "Labeler v8"). A dataset of a smaller budget is
             brought to a larger one by labelling only those rows again
