@@ -78,9 +78,9 @@ class KinoDynamicSettings:
             10: on the v7 test sets 67 of the one-step foot's 394 ``torque_limit``,
             ``no_consensus`` and ``kinematics_unreachable`` rows then capture (and its one
             undecided row is decided), as do 30 of the first 40 same-side palm
-            ``torque_limit`` and 13 of 40 ``no_consensus`` rows, passing every check; no label outside those
-            rows changes, though 78 captures find an earlier touch-down (docs/benchmarks.md,
-            "Labeler v8"). A dataset of a smaller budget is
+            ``torque_limit`` and 13 of 40 ``no_consensus`` rows, passing every check; no
+            label outside those rows changes, though 78 captures find an earlier touch-down
+            (docs/benchmarks.md, "Labeler v8"). A dataset of a smaller budget is
             brought to a larger one by labelling only those rows again
             (:mod:`capgen.reuse`).
         consensus_slack: Past ``min_iterations``, iterate on only while every consensus error
