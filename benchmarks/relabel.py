@@ -9,12 +9,13 @@ compares ``captured`` and ``reason`` with the stored ones. Progress goes to stde
 
     {"data", "motion", "n", "offset", "stored_code_versions", "captured_stored",
      "captured_now", "unlabelled_stored", "unlabelled_now", "changed", "label_changes",
-     "transitions": {"<stored reason> -> <new reason>": count}, "reasons", "model",
-     "by_prediction", "settings"}
+     "touchdown_changes", "transitions": {"<stored reason> -> <new reason>": count},
+     "reasons", "model", "by_prediction", "settings"}
 
 ``changed`` counts samples whose reason changed, ``label_changes`` those whose ``captured``
-changed. Run as ``.venv/bin/python benchmarks/relabel.py --data /work/data/capture-v6/test
---motion zero_step --n 300``.
+changed, ``touchdown_changes`` the captures (stored and now) at another touch-down time.
+Run as ``.venv/bin/python benchmarks/relabel.py --data /work/data/capture-v6/test --motion
+zero_step --n 300``.
 
 What a labeler setting would change: ``--reasons no_consensus --n 100000 --set
 optimizer.max_iterations=10`` relabels only the samples of those stored reasons with that
@@ -122,6 +123,7 @@ def relabel(
     problems = problems_from_table(table)
     stored_captured = table.column("captured").to_pylist()
     stored_reason = table.column("reason").to_pylist()
+    stored_touchdown = table.column("touchdown_s").to_pylist()
     predicted: list[str | None] = [None] * len(problems)
     if model is not None and problems:
         from captrain.inference import CapturabilityModel  # torch only when asked for
@@ -138,10 +140,17 @@ def relabel(
     transitions: Counter[str] = Counter()
     by_prediction: Counter[str] = Counter()
     now_captured: list[bool | None] = []
+    touchdown_changes = 0
     rows = zip(problems, stored_reason, predicted, strict=True)
     for i, (problem, old_reason, prediction) in enumerate(rows, 1):
         result = labeler.label_safely(problem)
         now_captured.append(result.captured)
+        if (
+            result.captured
+            and stored_captured[i - 1]
+            and result.touchdown_s != stored_touchdown[i - 1]
+        ):
+            touchdown_changes += 1
         if result.reason != old_reason:
             transitions[f"{old_reason} -> {result.reason}"] += 1
         if prediction is not None:
@@ -162,6 +171,7 @@ def relabel(
         "unlabelled_now": sum(c is None for c in now_captured),
         "changed": sum(transitions.values()),
         "label_changes": sum(a != b for a, b in zip(stored_captured, now_captured, strict=True)),
+        "touchdown_changes": touchdown_changes,
         "transitions": dict(transitions.most_common()),
         "reasons": reasons,
         "model": model,
