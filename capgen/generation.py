@@ -51,6 +51,7 @@ from capgen.errors import CapgenError
 from capgen.machine import cpu_model
 from capgen.reuse import (
     REUSE_CHECK_EVERY,
+    REUSE_COUNTS,
     StoredLabel,
     check_reusable,
     earlier_touchdowns,
@@ -315,8 +316,9 @@ def label_shard(
     A labeler exception on one sample becomes that sample's row with ``captured`` null and
     reason ``error:<type>``; the shard goes on. With ``source`` (the same shard of a dataset
     labelled with a smaller iteration budget, :mod:`capgen.reuse`) the labels a larger budget
-    reproduces are copied from it, every ``check_every``-th copy checked, and the other rows
-    labelled; the counts go to the file metadata (:data:`META_REUSE`).
+    reproduces are copied from it (the first and every ``check_every``-th of them labelled
+    again as a check), and the other rows labelled; the counts go to the file metadata
+    (:data:`META_REUSE`).
     """
     rng = np.random.default_rng(spec.seed_sequence)
     problems = list(sampler.sample_problems(labeler.robot, spec.motion, spec.rows, rng))
@@ -365,7 +367,7 @@ def _reused_results(
         for row in source.select(["captured", "reason", "touchdown_s", "solve_ms"]).to_pylist()
     ]
     times = tuple(labeler.settings.touchdown_times)
-    counts = dict.fromkeys(("copied", "earlier", "relabelled", "checked", "mismatches"), 0)
+    counts = dict.fromkeys(REUSE_COUNTS, 0)
     earlier_labelers: dict[tuple[float, ...], CaptureLabeler] = {}
     results: list[CaptureResult] = []
     copies: list[int] = []  # rows whose stored label was copied unchecked
@@ -1229,7 +1231,7 @@ def _manifest(
 def _reuse_entry(plan: _MotionPlan, done: Sequence[ShardRecord]) -> dict[str, Any]:
     """The manifest's ``reuse``: the source, and the rows of the done shards by what was
     done (a shard without reuse counts: labelled in full)."""
-    totals = dict.fromkeys(("copied", "earlier", "relabelled", "checked", "mismatches"), 0)
+    totals = dict.fromkeys(REUSE_COUNTS, 0)
     full = 0
     for record in done:
         if record.reuse is None:

@@ -48,6 +48,8 @@ BUDGET_FIELDS: tuple[str, ...] = ("max_iterations", "torque_slack", "consensus_s
 BUDGET_REASONS: frozenset[str] = frozenset(
     {"kinematics_unreachable", "no_consensus", "torque_limit"}
 )
+#: The counts of a reused shard's rows (file metadata and the manifest's ``reuse`` entry).
+REUSE_COUNTS: tuple[str, ...] = ("copied", "earlier", "relabelled", "checked", "mismatches")
 #: Every this-many-th copied row of a shard is labelled again and compared (the check that
 #: the source was labelled by the same labeler code) [-].
 REUSE_CHECK_EVERY = 50
@@ -143,6 +145,7 @@ __all__ = [
     "BUDGET_FIELDS",
     "BUDGET_REASONS",
     "REUSE_CHECK_EVERY",
+    "REUSE_COUNTS",
     "ReuseAction",
     "ReuseError",
     "StoredLabel",
