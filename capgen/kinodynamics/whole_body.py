@@ -61,7 +61,15 @@ class KinematicsSettings:
         Tracking terms are rates (errors over the knot spacing), so that their balance does not
         change with ``dt``:
 
-        w_swing: Swing end-effector toward its path [1/(m/s)^2, 1/(rad/s)^2].
+        w_swing: Swinging palm toward its path [1/(m/s)^2, 1/(rad/s)^2].
+        w_swing_foot: Swinging foot toward its path, same units (labeler v9; it was
+            ``w_swing`` before). At 100 the foot, weighed against the momentum and CoM
+            tracking, missed its touch-down pose by 1-2.5 cm in motions the dynamics had made
+            feasible: 58 of the 193 ``kinematics_unreachable`` one-step foot test samples
+            capture at 300 and pass every check (42 at 200, 59 at 500, 50 at 1000; a hard
+            touch-down row, as the palms have, 29). Palms keep 100: their touch-down is a
+            hard row, and 300 captured none of 40 of their ``kinematics_unreachable``
+            samples.
         w_chain: Swing chain's joints toward their joint-space path [1/(rad/s)^2].
         w_com: CoM toward the dynamics' CoM [1/(m/s)^2].
         w_momentum: Centroidal momentum tracking, mass-normalised [1/(m/s)^2, 1/(m^2/s)^2].
@@ -104,6 +112,7 @@ class KinematicsSettings:
     fit_w_free: float = 1.0
     fit_w_posture: float = 1e-2
     w_swing: float = 1e2
+    w_swing_foot: float = 3e2
     w_chain: float = 0.1
     w_com: float = 100
     w_momentum: float = 1e3
@@ -714,8 +723,9 @@ def _knot_correction(
             A_rows.append(J)
             b_rows.append(err / dt)
         else:
-            H += settings.w_swing * J.T @ J
-            g -= settings.w_swing * J.T @ (err / dt)
+            w = settings.w_swing_foot if name.endswith("foot") else settings.w_swing
+            H += w * J.T @ J
+            g -= w * J.T @ (err / dt)
         # chain joints along their joint-space path: v + dv = (q_path - q_now) / dt
         if path.chain_v:
             iv, iq = list(path.chain_v), list(path.chain_q)

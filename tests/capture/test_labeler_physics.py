@@ -494,3 +494,66 @@ def test_a_knot_keeps_its_torque_rows_while_its_contacts_drift_less_than_2_mm(
     strict = CaptureLabeler(labeler.robot, v7).label(problem)
     assert strict.captured is False
     assert "torque_limit" in {reason for _, reason in strict.attempts}
+
+
+def test_a_swinging_foot_slowed_by_the_momentum_tracking_reaches_its_pose_at_weight_300(
+    labeler: CaptureLabeler,
+) -> None:
+    """A one-step foot sample of the test set (``one_step_foot-1000-00000-0162``, right
+    stance). With the swinging foot weighted as the palms (``w_swing_foot`` = 100, labeler
+    v8) the kinematics, weighed against the momentum and CoM tracking, leaves the foot 1.4 cm
+    short of its touch-down pose at 0.4 s (tolerance 1 cm) although no joint is at its speed
+    limit: ``kinematics_unreachable``, a limit of the tracking weights and not of the robot.
+    At labeler v9's 300 the same step lands within tolerance and passes every check."""
+    problem = {
+        "motion": "one_step_foot",
+        "stance_foot": "right",
+        "stance_foot_pose": [
+            -0.9623503478988189, -1.9197630460008592, -0.08311442919149539,
+            0.10020584185585789, -0.335321834159429, 1.5294379985128135,
+        ],
+        "com_position": [-1.0064875303471748, -1.8666398341855475, 0.7707541230674799],
+        "linear_momentum": [22.025687414628663, -10.723211166232197, 14.323423226254176],
+        "capture_pose": [
+            -1.2245405260525901, -2.2091698712135583, -0.15195329782707956,
+            0.2599506168926297, -0.32624506169100637, 1.2676386107136641,
+        ],
+    }  # fmt: skip
+    optimizer = KinoDynamicSettings()
+    assert optimizer.kinematics.w_swing_foot == 300.0
+    as_palms = dataclasses.replace(
+        optimizer, kinematics=dataclasses.replace(optimizer.kinematics, w_swing_foot=100.0)
+    )
+    old = CaptureLabeler(
+        labeler.robot, dataclasses.replace(CaptureSettings(), optimizer=as_palms)
+    ).label(problem)
+    assert old.reason == "kinematics_unreachable"
+    assert old.attempts[1] == (0.4, "kinematics_unreachable")
+    assert 0.012 < old.residuals["touchdown_error"] < 0.02
+    assert old.residuals["joint_velocity_ratio"] < 0.9
+    new = labeler.label(problem)
+    assert new.captured is True and new.touchdown_s == pytest.approx(0.4), new.reason
+    assert new.residuals["touchdown_error"] <= 0.01
+    assert new.residuals["contact_error"] <= 5e-3
+    assert new.residuals["torque_ratio"] <= 1.0
+
+
+def test_the_foot_swing_weight_changes_no_palm_label(labeler: CaptureLabeler) -> None:
+    """Labeler v9 changed only the swinging foot's weight: in a palm motion no foot swings
+    (the stance foot is held, the other one free), so a palm label is the same number for
+    number whatever ``w_swing_foot`` is (to rounding: in one process the residuals of one
+    problem move in their 9th-15th digit from label to label). That is why the palm data
+    sets labelled at v8 are v9 labels."""
+    problem = _palm_on_a_wall_beside(labeler, 0.25, 0.25, -70.0)
+    optimizer = KinoDynamicSettings()
+    other = dataclasses.replace(
+        optimizer, kinematics=dataclasses.replace(optimizer.kinematics, w_swing_foot=1.0)
+    )
+    a = labeler.label(problem)
+    settings = dataclasses.replace(CaptureSettings(), optimizer=other)
+    b = CaptureLabeler(labeler.robot, settings).label(problem)
+    assert a.captured is True
+    assert (a.reason, a.attempts, a.iterations) == (b.reason, b.attempts, b.iterations)
+    assert a.residuals.keys() == b.residuals.keys()
+    for key, value in a.residuals.items():
+        assert b.residuals[key] == pytest.approx(value, rel=1e-6, abs=1e-9), key
