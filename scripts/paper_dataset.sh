@@ -12,6 +12,10 @@
 # rows whose label the budget below can change are labelled again (capgen/reuse.py), and the
 # shards REUSE_ROOT lacks are labelled in full.
 #
+# MOTIONS (environment, optional, space-separated) keeps only those motions' steps: labeler v9
+# changed only the one-step foot's labels, so its data set is `MOTIONS=one_step_foot
+# scripts/paper_dataset.sh /work/data/capture-v9 REV` (the other motions' v8 sets are v9 data).
+#
 # Layout: DATA_ROOT/code (the clone at REV with its own .venv), DATA_ROOT/{test,train}/<motion>/,
 # DATA_ROOT/mlflow.db (experiment capgen). Every step is resumable: rerun the same command after
 # a kill or a lost machine and only the missing shards are labelled. A clone at another commit
@@ -73,6 +77,9 @@ steps=(
 cd "$root"
 for step in "${steps[@]}"; do
   read -r split motion seed samples <<<"$step"
+  if [[ -n "${MOTIONS:-}" && " $MOTIONS " != *" $motion "* ]]; then
+    continue
+  fi
   echo "$(date -u +%FT%TZ) $split $motion: $samples samples, seed $seed, code ${rev:0:7}"
   reuse=()
   if [[ -n "$reuse_root" && -d "$reuse_root/$split/$motion" ]]; then
