@@ -1,9 +1,9 @@
-# Parameters of MLflow run 75597df10e154953b169536cf4c44d9e, nested at the dots and typed
+# Parameters of MLflow run 1d8f4581b79c4924b889e87b86d783dd, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 batch_size: 256
 calibrate: true
-data: /work/data/capture-v7/train
+data: /work/data/capture-v8/train
 dropout: 0.1
 ensemble: 1
 hidden:
@@ -11,12 +11,14 @@ hidden:
 - 256
 - 256
 learning_rate: 0.001
+lr_plateau_factor: 0.2
+lr_plateau_patience: 5
 max_epochs: 400
 min_test_samples: 5000
 mlflow:
   experiment: captrain
   run_name: null
-  tracking_uri: sqlite:////work/data/capture-v7/mlflow.db
+  tracking_uri: sqlite:////work/data/capture-v8/mlflow.db
 model:
   hidden_units: null
 motion: one_step_foot
@@ -25,7 +27,7 @@ patience: 30
 reason_targets: true
 register: true
 seed: 0
-test_data: /work/data/capture-v7/test
+test_data: /work/data/capture-v8/test
 threshold: 0.5
 touchdown_targets: true
 train:
