@@ -88,9 +88,10 @@ class KinematicsSettings:
         touchdown_hard_palms: At the touch-down knot a swinging palm's pose is a hard row (as
             a held contact is), not a weighted term: weighted against the momentum and CoM
             tracking, palms stopped 1.3-1.8 cm short of the wall (tolerance 1 cm) in motions
-            whose dynamics the palm had made feasible. Feet reach their pose within tolerance
-            with the weighted term, and a hard row there turned 2 of 100 foot captures into
-            torque spikes at touch-down, so feet keep it.
+            whose dynamics the palm had made feasible. Feet keep the weighted term: a hard
+            row there turned 2 of 100 foot captures into torque spikes at touch-down
+            (labeler v2), and at v9 it captured 29 of the 193 foot samples that
+            ``w_swing_foot`` = 300 captures 58 of.
         torque_rows: Each knot QP holds the joint torques of its knot (inverse dynamics at
             ``q_i`` with the dynamics' contact forces, linearised in ``v_{i+1}``) within the
             margin :func:`track_centroidal` is given of their limits (inequality rows). The
