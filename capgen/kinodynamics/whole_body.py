@@ -67,9 +67,10 @@ class KinematicsSettings:
             tracking, missed its touch-down pose by 1-2.5 cm in motions the dynamics had made
             feasible: 58 of the 193 ``kinematics_unreachable`` one-step foot test samples
             capture at 300 and pass every check (42 at 200, 59 at 500, 50 at 1000; a hard
-            touch-down row, as the palms have, 29). Palms keep 100: their touch-down is a
-            hard row, and 300 captured none of 40 of their ``kinematics_unreachable``
-            samples.
+            touch-down row, as the palms have, 29); the whole test set also loses 11 of v8's
+            1,932 captures, so neither weight's search contains the other's. Palms keep
+            100: their touch-down is a hard row, and 300 captured none of 40 of their
+            ``kinematics_unreachable`` samples.
         w_chain: Swing chain's joints toward their joint-space path [1/(rad/s)^2].
         w_com: CoM toward the dynamics' CoM [1/(m/s)^2].
         w_momentum: Centroidal momentum tracking, mass-normalised [1/(m/s)^2, 1/(m^2/s)^2].
