@@ -74,6 +74,12 @@ steps=(
   "train one_step_palm_opposite 0 100000"
   "train zero_step 0 100000"
 )
+for name in ${MOTIONS:-}; do
+  if [[ " ${steps[*]} " != *" $name "* ]]; then
+    echo "error: MOTIONS names '$name', which is no motion of this script's steps" >&2
+    exit 2
+  fi
+done
 cd "$root"
 for step in "${steps[@]}"; do
   read -r split motion seed samples <<<"$step"
