@@ -74,8 +74,13 @@ steps=(
   "train one_step_palm_opposite 0 100000"
   "train zero_step 0 100000"
 )
+known=" "
+for step in "${steps[@]}"; do
+  read -r _ motion _ _ <<<"$step"
+  known+="$motion "
+done
 for name in ${MOTIONS:-}; do
-  if [[ " ${steps[*]} " != *" $name "* ]]; then
+  if [[ "$known" != *" $name "* ]]; then
     echo "error: MOTIONS names '$name', which is no motion of this script's steps" >&2
     exit 2
   fi
