@@ -58,20 +58,20 @@ py="$code/.venv/bin/python"
 # same-side palm torque_limit rows into captures that pass every check.
 budget=(max_iterations=20 torque_slack=10 consensus_slack=5)
 tracking="sqlite:///$root/mlflow.db"
-# Each motion's test set before its training set. The one-step foot first (the planner's main
-# option; a zero-step model is already shipped), then the palms' and zero-step's test sets,
-# then the palms' training sets (10-12 h each; their models wait for them), and last the
-# zero-step training set (about 2 h; its shipped model was trained on the same samples before
-# the machine lost them). A machine that comes back without the data folder (it has happened)
-# costs least in this order.
+# Each motion's test set before its training set. The palms first: they are the only motions
+# without a shipped model (the one-step foot's and zero-step's are in models/), and their
+# training sets are the longest (10-14 h each on two cores from scratch). Then the one-step
+# foot (about 6 h from scratch) and zero-step (about 1.5 h). A machine that comes back without
+# the data folder (it has happened four times, the last on 2026-12-20) costs least in this
+# order.
 steps=(
-  "test one_step_foot 1000 5000"
-  "train one_step_foot 0 100000"
   "test one_step_palm_same 1000 5000"
   "test one_step_palm_opposite 1000 5000"
-  "test zero_step 1000 5000"
   "train one_step_palm_same 0 100000"
   "train one_step_palm_opposite 0 100000"
+  "test one_step_foot 1000 5000"
+  "train one_step_foot 0 100000"
+  "test zero_step 1000 5000"
   "train zero_step 0 100000"
 )
 known=" "
