@@ -19,7 +19,8 @@ zero_step --n 300``.
 
 What a labeler setting would change: ``--reasons no_consensus --n 100000 --set
 optimizer.max_iterations=10`` relabels only the samples of those stored reasons with that
-``CaptureSettings`` field changed (dotted path, typed by the field's annotation); with
+``CaptureSettings`` field changed (dotted path, typed by the field's annotation; a tuple of
+numbers is comma-separated, e.g. ``--set foot_swing_retry_weights=`` for none); with
 ``--model models/one_step_foot`` the report also has ``by_prediction``: every sample's
 ``stored reason -> new reason`` (unchanged ones too), split by whether that classifier
 predicts the problem captured.
@@ -80,8 +81,16 @@ def _replaced(node: Any, names: list[str], text: str, item: str) -> Any:
             raise ValueError(f"--set {item!r}: {names[0]!r} has no fields")
         return dataclasses.replace(node, **{names[0]: _replaced(current, names[1:], text, item)})
     kind = hints.get(names[0])
+    if kind == tuple[float, ...]:
+        try:
+            weights = tuple(float(part) for part in text.split(",") if part.strip())
+        except ValueError:
+            raise ValueError(
+                f"--set {item!r}: {names[0]} takes comma-separated numbers (none: empty)"
+            ) from None
+        return dataclasses.replace(node, **{names[0]: weights})
     if kind not in _KINDS:
-        raise ValueError(f"--set {item!r}: {names[0]!r} is not a number, flag or string")
+        raise ValueError(f"--set {item!r}: {names[0]!r} is not a number, flag, string or tuple")
     try:
         if kind is bool:
             if text.lower() not in ("true", "false"):

@@ -216,14 +216,20 @@ def test_relabel_settings_overrides_are_typed_by_the_dataclass_defaults() -> Non
     assert (
         with_settings(base, ["optimizer.kinematics.w_com=50.5"]).optimizer.kinematics.w_com == 50.5
     )
+    # a tuple of numbers is comma-separated, and empty for none
+    assert with_settings(base, ["foot_swing_retry_weights="]).foot_swing_retry_weights == ()
+    two = with_settings(base, ["foot_swing_retry_weights=100,200.5"])
+    assert two.foot_swing_retry_weights == (100.0, 200.5)
+    assert with_settings(base, ["touchdown_times=0.2,0.4"]).touchdown_times == (0.2, 0.4)
     for bad, message in (
         ("optimizer.max_iterations=ten", "max_iterations takes an integer"),
         ("optimizer.no_such=1", "'no_such' is not one of"),
         ("dt.x=1", "'dt' has no fields"),
-        ("optimizer=1", "not a number, flag or string"),
+        ("optimizer=1", "not a number, flag, string or tuple"),
         ("optimizer.max_iterations", "give FIELD=VALUE"),
         ("optimizer.check_torques=yes", "check_torques takes true or false"),
-        ("touchdown_times=0.2", "not a number, flag or string"),
+        ("foot_swing_retry_weights=100,heavy", "takes comma-separated numbers"),
+        ("foot_swing_retry_weights=-1", "foot_swing_retry_weights: -1.0 is not a positive"),
     ):
         with pytest.raises(ValueError, match=message):
             with_settings(base, [bad])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -43,6 +43,15 @@ def canonical_problem(problem: CaptureProblem) -> CaptureProblem:
     return canonical.moved(heading.inverse())
 
 
+#: The checks after the dynamics, which judge the whole-body motion: a one-step foot attempt
+#: that one of them rejects is solved again with each of
+#: :attr:`CaptureSettings.foot_swing_retry_weights` (the swinging foot's path weight shapes
+#: that motion, not the dynamics before it).
+FOOT_RETRY_REASONS: frozenset[str] = frozenset(
+    {"kinematics_unreachable", "no_consensus", "torque_limit"}
+)
+
+
 @dataclass(frozen=True)
 class CaptureSettings:
     """How capture problems become optimiser runs (DESIGN.md "capture problem defaults").
@@ -53,6 +62,15 @@ class CaptureSettings:
         post_touchdown_horizon: Horizon after touch-down of a one-step capture [s].
         touchdown_times: Touch-down times tried in order, first success wins [s].
         optimizer: Kino-dynamic optimiser settings.
+        foot_swing_retry_weights: Weights of the swinging foot's path
+            (``optimizer.kinematics.w_swing_foot``, which is tried first) with which a
+            one-step foot attempt that a check after the dynamics rejects
+            (:data:`FOOT_RETRY_REASONS`) is solved again, in order, before the next
+            touch-down time; the first capture wins (labeler v10). Why: a negative label
+            means "the search found no motion", and neither 100 (v8) nor 300 (v9) finds
+            every motion the other finds: on the 5,000 foot test samples v9 gained 65 of
+            v8's rejections and lost 11 of its captures (docs/benchmarks.md, "Labeler
+            v9"). Empty: no retry (v9) [1/(m/s)^2, 1/(rad/s)^2].
     """
 
     dt: float = 0.1
@@ -60,6 +78,7 @@ class CaptureSettings:
     post_touchdown_horizon: float = 1.0
     touchdown_times: tuple[float, ...] = (0.2, 0.4, 0.6)
     optimizer: KinoDynamicSettings = field(default_factory=KinoDynamicSettings)
+    foot_swing_retry_weights: tuple[float, ...] = (100.0,)
 
     def __post_init__(self) -> None:
         # Checked here, once, rather than by every problem's contact schedule: a bad value
@@ -79,6 +98,12 @@ class CaptureSettings:
                     f"{name}: {value} s is not a positive multiple of dt = {self.dt} s (contacts "
                     "change on knots); choose dt dividing every horizon and touch-down time"
                 )
+        for w in self.foot_swing_retry_weights:
+            if not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0.0):
+                raise ValueError(
+                    f"foot_swing_retry_weights: {w!r} is not a positive weight; e.g. "
+                    "foot_swing_retry_weights=[100.0], or [] for no retry"
+                )
 
 
 @dataclass(frozen=True)
@@ -93,7 +118,9 @@ class CaptureResult:
         touchdown_s: Touch-down time that captured (one-step), else ``None`` [s].
         solve_ms: Wall time of the whole label [ms].
         iterations: Dynamics/kinematics iterations of the deciding attempt.
-        attempts: ``(touchdown_s, reason)`` of every attempt, in order.
+        attempts: ``(touchdown_s, reason)`` of every attempt, in order (a one-step foot
+            touch-down retried at :attr:`CaptureSettings.foot_swing_retry_weights` appears
+            once per weight tried).
         residuals: The numbers that decided the deciding attempt.
         timings: Seconds per stage of the deciding attempt.
         motion_result: The deciding optimiser result (trajectories in the frame of
@@ -167,6 +194,28 @@ class CaptureLabeler:
         self.robot = robot
         self.settings = settings or CaptureSettings()
         self.optimizer = KinoDynamicOptimizer(robot, self.settings.optimizer)
+        self._foot_retries: tuple[KinoDynamicOptimizer, ...] | None = None
+
+    def _optimizers(self, motion: CaptureMotion) -> tuple[KinoDynamicOptimizer, ...]:
+        """The optimisers an attempt of ``motion`` may run, in order: the configured one, then
+        (one-step foot only) one per retry weight of the swinging foot (built on first use)."""
+        if motion is not CaptureMotion.ONE_STEP_FOOT:
+            return (self.optimizer,)
+        if self._foot_retries is None:
+            kinematics = self.settings.optimizer.kinematics
+            weights = dict.fromkeys(
+                w for w in self.settings.foot_swing_retry_weights if w != kinematics.w_swing_foot
+            )
+            self._foot_retries = tuple(
+                KinoDynamicOptimizer(
+                    self.robot,
+                    replace(
+                        self.settings.optimizer, kinematics=replace(kinematics, w_swing_foot=w)
+                    ),
+                )
+                for w in weights
+            )
+        return (self.optimizer, *self._foot_retries)
 
     def label(
         self, problem: CaptureProblem | Mapping[str, Any], keep_trajectories: bool = False
@@ -198,13 +247,17 @@ class CaptureLabeler:
         )
         attempts: list[tuple[float | None, str]] = []
         best: tuple[float | None, KinoDynamicResult] | None = None
+        optimizers = self._optimizers(canonical.motion)
         for touchdown in touchdowns:
             schedule = capture_schedule(canonical, self.robot, self.settings, touchdown)
-            result = self.optimizer.optimize(schedule, state, keep_trajectories=keep_trajectories)
-            attempts.append((touchdown, result.reason))
-            if best is None or _progress(result) > _progress(best[1]):
-                best = (touchdown, result)
-            if result.feasible:
+            for optimizer in optimizers:
+                result = optimizer.optimize(schedule, state, keep_trajectories=keep_trajectories)
+                attempts.append((touchdown, result.reason))
+                if best is None or _progress(result) > _progress(best[1]):
+                    best = (touchdown, result)
+                if result.feasible or result.reason not in FOOT_RETRY_REASONS:
+                    break
+            if best is not None and best[1].feasible:
                 break
         assert best is not None
         touchdown, result = best
@@ -251,6 +304,7 @@ def _ms(t0: float) -> float:
 
 
 __all__ = [
+    "FOOT_RETRY_REASONS",
     "CaptureLabeler",
     "CaptureMotion",
     "CaptureResult",

@@ -557,3 +557,79 @@ def test_the_foot_swing_weight_changes_no_palm_label(labeler: CaptureLabeler) ->
     assert a.residuals.keys() == b.residuals.keys()
     for key, value in a.residuals.items():
         assert b.residuals[key] == pytest.approx(value, rel=1e-6, abs=1e-9), key
+
+
+def test_a_foot_step_that_weight_300_drives_over_a_torque_limit_captures_at_the_retry_weight(
+    labeler: CaptureLabeler,
+) -> None:
+    """A one-step foot sample of the test set (``one_step_foot-1000-00000-0120``, left
+    stance, pushed at 1.0 m/s to the left). At labeler v9's single weight (``w_swing_foot`` =
+    300) the step at 0.2 s ends over a joint's torque limit and the later touch-downs are
+    dynamically infeasible: a negative. The foot path weighted at 100 (labeler v8's weight,
+    v10's retry) makes the same step within every limit. A negative means that the search
+    found no motion, so v10 tries both weights before it says so."""
+    problem = {
+        "motion": "one_step_foot",
+        "stance_foot": "left",
+        "stance_foot_pose": [
+            0.07720695362184138, 0.21900294586770075, -0.11248278863809757,
+            -0.13130141311391222, -0.03774103219645516, -2.949375962755772,
+        ],
+        "com_position": [0.09781960472067196, 0.29880214778563985, 0.6184755913822674],
+        "linear_momentum": [8.033489770150434, 54.711302813618055, -18.125377134995233],
+        "capture_pose": [
+            0.2857160548903655, 0.7180259460272047, -0.07921319266670719,
+            -0.10198100113399317, 0.3880509288449115, -2.6875765749566223,
+        ],
+    }  # fmt: skip
+    assert labeler.settings.foot_swing_retry_weights == (100.0,)
+    single = CaptureLabeler(
+        labeler.robot, dataclasses.replace(labeler.settings, foot_swing_retry_weights=())
+    ).label(problem)
+    assert single.captured is False and single.reason == "torque_limit"
+    assert single.attempts == (
+        (0.2, "torque_limit"),
+        (0.4, "dynamics_infeasible"),
+        (0.6, "dynamics_infeasible"),
+    )
+    union = labeler.label(problem)
+    assert union.captured is True and union.touchdown_s == pytest.approx(0.2), union.reason
+    assert union.attempts == ((0.2, "torque_limit"), (0.2, "feasible"))
+    assert union.residuals["torque_ratio"] <= 1.0
+    assert union.residuals["touchdown_error"] <= 0.01
+    assert union.residuals["contact_error"] <= 5e-3
+    assert union.residuals["joint_velocity_ratio"] <= 1.0
+
+
+def test_only_a_swinging_foot_is_retried_and_only_after_a_whole_body_check(
+    labeler: CaptureLabeler,
+) -> None:
+    """The retry weights are those of the swinging foot: a palm or zero-step attempt runs
+    once, and a foot attempt that the dynamics already rejects is not solved again (the
+    weight acts on the kinematics after it)."""
+    assert {
+        "kinematics_unreachable",
+        "no_consensus",
+        "torque_limit",
+    } == labeler_module.FOOT_RETRY_REASONS
+    palm = labeler.label(_palm_on_a_wall_beside(labeler, 0.25, 0.25, -70.0))
+    assert len({t for t, _ in palm.attempts}) == len(palm.attempts)
+    far = {
+        "motion": "one_step_foot",
+        "stance_foot": "left",
+        "stance_foot_pose": FOOT,
+        "com_position": COM,
+        # 2.5 m/s to the right, the step to the left: far past any capture
+        "linear_momentum": [0.0, -2.5 * labeler.robot.mass, 0.0],
+        "capture_pose": [0.0, 0.40, 0.0, 0.0, 0.0, 0.0],
+    }
+    result = labeler.label(far)
+    assert result.captured is False
+    assert all(reason == "dynamics_infeasible" for _, reason in result.attempts)
+    assert len(result.attempts) == len(labeler.settings.touchdown_times)
+
+
+@pytest.mark.parametrize("weight", [0.0, -100.0, math.inf, math.nan])
+def test_a_retry_weight_that_is_not_positive_is_refused_naming_the_field(weight: float) -> None:
+    with pytest.raises(ValueError, match="foot_swing_retry_weights"):
+        CaptureSettings(foot_swing_retry_weights=(weight,))
