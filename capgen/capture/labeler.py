@@ -62,15 +62,16 @@ class CaptureSettings:
         post_touchdown_horizon: Horizon after touch-down of a one-step capture [s].
         touchdown_times: Touch-down times tried in order, first success wins [s].
         optimizer: Kino-dynamic optimiser settings.
-        foot_swing_retry_weights: Weights of the swinging foot's path
-            (``optimizer.kinematics.w_swing_foot``, which is tried first) with which a
-            one-step foot attempt that a check after the dynamics rejects
-            (:data:`FOOT_RETRY_REASONS`) is solved again, in order, before the next
-            touch-down time; the first capture wins (labeler v10). Why: a negative label
-            means "the search found no motion", and neither 100 (v8) nor 300 (v9) finds
-            every motion the other finds: on the 5,000 foot test samples v9 gained 65 of
-            v8's rejections and lost 11 of its captures (docs/benchmarks.md, "Labeler
-            v9"). Empty: no retry (v9) [1/(m/s)^2, 1/(rad/s)^2].
+        foot_swing_retry_weights: Weights of the swinging foot's path with which a one-step
+            foot problem that ``optimizer.kinematics.w_swing_foot`` does not capture is
+            solved again (labeler v10): each touch-down whose attempt a check after the
+            dynamics rejected (:data:`FOOT_RETRY_REASONS`), in touch-down order, at each
+            weight in order; the first capture wins. A capture at the configured weight is
+            never retried, so its touch-down stays the first that weight captures at. Why: a
+            negative label means "the search found no motion", and neither 100 (v8) nor 300
+            (v9) finds every motion the other finds: on the 5,000 foot test samples v9
+            gained 65 of v8's rejections and lost 11 of its captures (docs/benchmarks.md,
+            "Labeler v9"). Empty: no retry (v9) [1/(m/s)^2, 1/(rad/s)^2].
     """
 
     dt: float = 0.1
@@ -118,9 +119,9 @@ class CaptureResult:
         touchdown_s: Touch-down time that captured (one-step), else ``None`` [s].
         solve_ms: Wall time of the whole label [ms].
         iterations: Dynamics/kinematics iterations of the deciding attempt.
-        attempts: ``(touchdown_s, reason)`` of every attempt, in order (a one-step foot
-            touch-down retried at :attr:`CaptureSettings.foot_swing_retry_weights` appears
-            once per weight tried).
+        attempts: ``(touchdown_s, reason)`` of every attempt, in order (the retries of
+            :attr:`CaptureSettings.foot_swing_retry_weights` follow the first pass, a
+            touch-down once per weight tried).
         residuals: The numbers that decided the deciding attempt.
         timings: Seconds per stage of the deciding attempt.
         motion_result: The deciding optimiser result (trajectories in the frame of
@@ -196,11 +197,9 @@ class CaptureLabeler:
         self.optimizer = KinoDynamicOptimizer(robot, self.settings.optimizer)
         self._foot_retries: tuple[KinoDynamicOptimizer, ...] | None = None
 
-    def _optimizers(self, motion: CaptureMotion) -> tuple[KinoDynamicOptimizer, ...]:
-        """The optimisers an attempt of ``motion`` may run, in order: the configured one, then
-        (one-step foot only) one per retry weight of the swinging foot (built on first use)."""
-        if motion is not CaptureMotion.ONE_STEP_FOOT:
-            return (self.optimizer,)
+    def _foot_retry_optimizers(self) -> tuple[KinoDynamicOptimizer, ...]:
+        """One optimiser per retry weight of the swinging foot that differs from the configured
+        one (:attr:`CaptureSettings.foot_swing_retry_weights`), built on first use."""
         if self._foot_retries is None:
             kinematics = self.settings.optimizer.kinematics
             weights = dict.fromkeys(
@@ -215,7 +214,7 @@ class CaptureLabeler:
                 )
                 for w in weights
             )
-        return (self.optimizer, *self._foot_retries)
+        return self._foot_retries
 
     def label(
         self, problem: CaptureProblem | Mapping[str, Any], keep_trajectories: bool = False
@@ -247,19 +246,30 @@ class CaptureLabeler:
         )
         attempts: list[tuple[float | None, str]] = []
         best: tuple[float | None, KinoDynamicResult] | None = None
-        optimizers = self._optimizers(canonical.motion)
         for touchdown in touchdowns:
             schedule = capture_schedule(canonical, self.robot, self.settings, touchdown)
-            for optimizer in optimizers:
-                result = optimizer.optimize(schedule, state, keep_trajectories=keep_trajectories)
-                attempts.append((touchdown, result.reason))
-                if best is None or _progress(result) > _progress(best[1]):
-                    best = (touchdown, result)
-                if result.feasible or result.reason not in FOOT_RETRY_REASONS:
-                    break
-            if best is not None and best[1].feasible:
+            result = self.optimizer.optimize(schedule, state, keep_trajectories=keep_trajectories)
+            attempts.append((touchdown, result.reason))
+            if best is None or _progress(result) > _progress(best[1]):
+                best = (touchdown, result)
+            if result.feasible:
                 break
         assert best is not None
+        retry: list[float | None] = []
+        if canonical.motion is CaptureMotion.ONE_STEP_FOOT and not best[1].feasible:
+            # no capture: the touch-downs that a whole-body check rejected, at the retry weights
+            retry = [t for t, reason in attempts if reason in FOOT_RETRY_REASONS]
+        for touchdown in retry:
+            schedule = capture_schedule(canonical, self.robot, self.settings, touchdown)
+            for optimizer in self._foot_retry_optimizers():
+                result = optimizer.optimize(schedule, state, keep_trajectories=keep_trajectories)
+                attempts.append((touchdown, result.reason))
+                if _progress(result) > _progress(best[1]):
+                    best = (touchdown, result)
+                if result.feasible:
+                    break
+            if best[1].feasible:
+                break
         touchdown, result = best
         captured: bool | None = result.feasible
         if not result.feasible and any(reason in UNDECIDED for _, reason in attempts):

@@ -594,7 +594,8 @@ def test_a_foot_step_that_weight_300_drives_over_a_torque_limit_captures_at_the_
     )
     union = labeler.label(problem)
     assert union.captured is True and union.touchdown_s == pytest.approx(0.2), union.reason
-    assert union.attempts == ((0.2, "torque_limit"), (0.2, "feasible"))
+    # the first pass, then the retry of the one touch-down a whole-body check rejected
+    assert union.attempts == (*single.attempts, (0.2, "feasible"))
     assert union.residuals["torque_ratio"] <= 1.0
     assert union.residuals["touchdown_error"] <= 0.01
     assert union.residuals["contact_error"] <= 5e-3
@@ -606,7 +607,8 @@ def test_only_a_swinging_foot_is_retried_and_only_after_a_whole_body_check(
 ) -> None:
     """The retry weights are those of the swinging foot: a palm or zero-step attempt runs
     once, and a foot attempt that the dynamics already rejects is not solved again (the
-    weight acts on the kinematics after it)."""
+    weight acts on the kinematics after it), nor is a capture (its touch-down stays the
+    first that the configured weight captures at)."""
     assert {
         "kinematics_unreachable",
         "no_consensus",
@@ -627,6 +629,11 @@ def test_only_a_swinging_foot_is_retried_and_only_after_a_whole_body_check(
     assert result.captured is False
     assert all(reason == "dynamics_infeasible" for _, reason in result.attempts)
     assert len(result.attempts) == len(labeler.settings.touchdown_times)
+    push = [0.0, -0.5 * labeler.robot.mass, 0.0]
+    step = {**far, "linear_momentum": push, "capture_pose": [0.0, -0.25, 0.0, 0.0, 0.0, 0.0]}
+    captured = labeler.label(step)
+    assert captured.captured is True
+    assert len({t for t, _ in captured.attempts}) == len(captured.attempts)
 
 
 @pytest.mark.parametrize("weight", [0.0, -100.0, math.inf, math.nan])
