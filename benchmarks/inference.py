@@ -8,7 +8,11 @@ one-step inputs, the auxiliary outputs of ``cap-train``'s defaults, ``--ensemble
 is built with random weights: speed does not depend on the weights. Prints, as its last
 line, a JSON object with ``queries_per_s`` (batches of 1024 one-step inputs) and
 ``batch_300_ms`` (300 queries, one Worst-case CoM expansion of the planner), both medians
-over repeats, with ``torch.set_num_threads(1)``.
+over repeats, with ``torch.set_num_threads(1)``, of the planner's path
+(:class:`captrain.model.FrozenClassifier`, what ``CapturabilityModel.predict_proba`` runs);
+``module_queries_per_s`` and ``module_batch_300_ms`` are the same batches through the
+``nn.Module`` (``CapturabilityClassifier.predict_proba``), timed alternately with them, and
+``speedup_1024``, ``speedup_300`` their ratios.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from datetime import datetime, timezone
 
 import numpy as np
@@ -28,20 +33,22 @@ from capgen.capture.labeler import CaptureSettings
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from capgen.machine import cpu_model
 from captrain.inference import CapturabilityModel
-from captrain.model import CapturabilityClassifier, ClassifierSpec
+from captrain.model import CapturabilityClassifier, ClassifierSpec, FrozenClassifier
 from captrain.train import REASON_CLASSES
 
 
-def _timed(fn: object, repeats: int) -> float:
-    """Median wall time of ``fn()`` [s]."""
-    assert callable(fn)
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+def _timed_pair(fns: tuple[Callable[[], object], ...], repeats: int) -> list[float]:
+    """Median wall time [s] of each function, the functions called in turn (one warm-up each),
+    so that a shared machine's load falls on both alike."""
+    for fn in fns:
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    return [statistics.median(t) for t in times]
 
 
 def main() -> None:
@@ -63,6 +70,7 @@ def main() -> None:
     if args.model:
         model = CapturabilityModel.load(args.model)
         predict, names = model.predict_proba, model.feature_names
+        module_predict = model.classifier.predict_proba
         hidden, ensemble = "from model", model.classifier.spec.ensemble
     else:
         motion = "one_step_foot"
@@ -79,17 +87,25 @@ def main() -> None:
             reason_classes=REASON_CLASSES,
         )
         classifier = CapturabilityClassifier(spec).eval()
-        predict, hidden, ensemble = classifier.predict_proba, args.hidden, args.ensemble
+        predict = FrozenClassifier(classifier).predict_proba
+        module_predict = classifier.predict_proba
+        hidden, ensemble = args.hidden, args.ensemble
     rng = np.random.default_rng(0)
     big = rng.normal(size=(1024, len(names)))
     small = rng.normal(size=(300, len(names)))
-    t_big = _timed(lambda: predict(big), args.repeats)
-    t_small = _timed(lambda: predict(small), args.repeats)
+    t_big, m_big = _timed_pair((lambda: predict(big), lambda: module_predict(big)), args.repeats)
+    t_small, m_small = _timed_pair(
+        (lambda: predict(small), lambda: module_predict(small)), args.repeats
+    )
     result = {
         "hidden": hidden,
         "ensemble": ensemble,
         "queries_per_s": round(1024 / t_big, 1),
         "batch_300_ms": round(t_small * 1e3, 4),
+        "module_queries_per_s": round(1024 / m_big, 1),
+        "module_batch_300_ms": round(m_small * 1e3, 4),
+        "speedup_1024": round(m_big / t_big, 3),
+        "speedup_300": round(m_small / t_small, 3),
         "threads": 1,
         "machine": {
             "platform": platform.platform(),

@@ -30,7 +30,7 @@ from mlflow.exceptions import MlflowException
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from captrain.errors import FeatureSchemaError, ModelNotFoundError
-from captrain.model import SPEC_FILE, CapturabilityClassifier, load_classifier
+from captrain.model import SPEC_FILE, CapturabilityClassifier, FrozenClassifier, load_classifier
 from captrain.pyfunc import CapturabilityPyfunc
 from captrain.registry import motion_of_registered
 
@@ -69,6 +69,7 @@ class CapturabilityModel:
         check_feature_schema(classifier, resolved.location)
         self.classifier = classifier.eval()
         self.resolved = resolved
+        self._frozen = FrozenClassifier(self.classifier)
 
     @property
     def motion(self) -> str:
@@ -79,8 +80,9 @@ class CapturabilityModel:
         return self.classifier.spec.feature_names
 
     def predict_proba(self, features: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        """Probability of capture of each row of ``features`` ``(n, d)`` (or one row)."""
-        return self.classifier.predict_proba(features)
+        """Probability of capture of each row of ``features`` ``(n, d)`` (or one row), by the
+        :class:`~captrain.model.FrozenClassifier` copy made when the model was loaded."""
+        return self._frozen.predict_proba(features)
 
     @classmethod
     def load(

@@ -156,6 +156,76 @@ class CapturabilityClassifier(nn.Module):
             self.train(was_training)
 
 
+class FrozenClassifier:
+    """An inference-only copy of a :class:`CapturabilityClassifier`, for the planner's batches.
+
+    It computes the same probability (the same normalisation in float64, the same float32
+    layers, the capture logit only) with plain tensor operations: no ``nn.Module`` calls,
+    no mode switches, no dropout layers, and no auxiliary outputs, which inference never
+    uses. That overhead was about a quarter of a 300-query batch
+    (``benchmarks/inference.py``, which times both). The copy does not follow later changes of
+    the classifier's weights: freeze a trained classifier, and freeze it again after training
+    it more.
+    """
+
+    def __init__(self, classifier: CapturabilityClassifier) -> None:
+        self.spec = classifier.spec
+        with torch.no_grad():
+            self._mean = classifier.mean.detach().clone()
+            self._std = classifier.std.detach().clone()
+            self._temperature = float(classifier.temperature)
+            self._members = tuple(_frozen_layers(member) for member in classifier.members)
+
+    @torch.inference_mode()
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        """``(n,)`` calibrated capture logits of raw features ``x`` ``(n, d)``."""
+        z = ((x.double() - self._mean) / self._std).float()
+        member_logits = []
+        for layers in self._members:
+            h = z
+            for weight_t, bias in layers[:-1]:
+                h = torch.relu(torch.addmm(bias, h, weight_t))
+            weight_t, bias = layers[-1]
+            member_logits.append(torch.addmm(bias, h, weight_t)[:, 0])
+        if len(member_logits) == 1:
+            logit = member_logits[0]
+        else:
+            p = torch.sigmoid(torch.stack(member_logits)).mean(dim=0).clamp(_EPS, 1.0 - _EPS)
+            logit = torch.log(p) - torch.log1p(-p)
+        return logit / self._temperature
+
+    def predict_proba(self, features: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Calibrated probability of capture of a batch ``(n, d)`` (or one row ``(d,)``)."""
+        x = torch.as_tensor(np.atleast_2d(np.asarray(features, dtype=np.float64)))
+        if x.ndim != 2 or x.shape[1] != len(self.spec.feature_names):
+            raise ValueError(
+                f"expected {len(self.spec.feature_names)} feature columns "
+                f"{list(self.spec.feature_names)}, got shape {tuple(x.shape)}"
+            )
+        return torch.sigmoid(self.logits(x)).double().numpy()
+
+
+def _frozen_layers(member: nn.Module) -> tuple[tuple[torch.Tensor, torch.Tensor], ...]:
+    """``(W^T, b)`` of each ``Linear`` of an :func:`mlp` member, the last one cut to the
+    capture logit (output 0); any other layer than ``Linear``, ``ReLU`` and ``Dropout`` (an
+    architecture this copy does not know) is refused."""
+    linears: list[nn.Linear] = []
+    for layer in member.children():
+        if isinstance(layer, nn.Linear):
+            linears.append(layer)
+        elif not isinstance(layer, nn.ReLU | nn.Dropout):
+            raise TypeError(f"cannot freeze a member with a {type(layer).__name__} layer")
+    *hidden, last = linears
+    # clone first: ``t().contiguous()`` of a one-row weight is a view of the module's storage
+    frozen = [
+        (lin.weight.detach().clone().t().contiguous(), lin.bias.detach().clone()) for lin in hidden
+    ]
+    frozen.append(
+        (last.weight.detach()[:1].clone().t().contiguous(), last.bias.detach()[:1].clone())
+    )
+    return tuple(frozen)
+
+
 def save_classifier(classifier: CapturabilityClassifier, folder: Path) -> Path:
     """Write ``spec.json`` and ``classifier.pt`` (a plain ``state_dict``) into ``folder``."""
     folder = Path(folder)
