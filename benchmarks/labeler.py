@@ -210,6 +210,8 @@ def main(argv: list[str] | None = None) -> None:
             "min_iterations": settings.optimizer.min_iterations,
             "early_exit": settings.optimizer.early_exit,
             "check_torques": settings.optimizer.check_torques,
+            "w_swing_foot": settings.optimizer.kinematics.w_swing_foot,
+            "foot_swing_retry_weights": list(settings.foot_swing_retry_weights),
         },
         "motions": {},
     }

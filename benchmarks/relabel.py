@@ -57,7 +57,8 @@ PROGRESS_EVERY = 50
 
 def with_settings(settings: Any, overrides: list[str]) -> Any:
     """``settings`` (a dataclass) with each ``dotted.field=VALUE`` applied; the value is typed
-    by the field's annotation (bool, int, float or str). An unknown field or a value of the
+    by the field's annotation (bool, int, float, str, or a tuple of floats written
+    comma-separated). An unknown field or a value of the
     wrong type raises ``ValueError`` naming it."""
     for item in overrides:
         path, sep, text = item.partition("=")

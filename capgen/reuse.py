@@ -28,7 +28,11 @@ labeler's code: that cannot be read from a manifest, so the first and every
 disagreement is counted, and every other row of the shard that kept a stored label is then
 labelled again too. The argument needs ``early_exit`` (a dynamics pass that
 cannot come to rest ends the run inside the loop): without it ``dynamics_infeasible`` is a
-verdict after the loop, so reuse is refused. ``cap-generate reuse=DIR`` uses this to give a
+verdict after the loop, so reuse is refused. So is a one-step foot dataset labelled with
+``capture.foot_swing_retry_weights`` (labeler v10): a capture there may come from a retry at
+another weight, and a shard does not record which, so a larger budget at the first weight
+could capture at another touch-down; such a dataset is labelled in full.
+``cap-generate reuse=DIR`` uses this to give a
 dataset a larger budget in a fraction of a full labelling's time (only the rows whose label
 can change are labelled again). The copied rows keep the source's ``solve_ms``.
 """
@@ -102,6 +106,13 @@ def check_reusable(source: Mapping[str, Any], settings: Mapping[str, Any], where
         raise ReuseError(
             "reuse: capture.optimizer.early_exit=False: then a larger budget can change any "
             "dynamics_infeasible label; reuse needs early_exit=True, or generate without reuse"
+        )
+    retry = as_stored.get("capture", {}).get("foot_swing_retry_weights") or []
+    if as_stored.get("motion") == "one_step_foot" and retry:
+        raise ReuseError(
+            f"reuse: one_step_foot with capture.foot_swing_retry_weights={retry}: a stored "
+            "capture does not record which swing weight found it, so a larger budget can "
+            "move its touch-down; generate the one-step foot without reuse"
         )
     for path, old, new in _differences(stored, as_stored, ()):
         name = ".".join(path)

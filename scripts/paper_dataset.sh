@@ -4,17 +4,19 @@
 # repository so that the labels of one data set all come from one commit.
 #
 #   scripts/paper_dataset.sh DATA_ROOT [REV [REUSE_ROOT]]   # REV defaults to this checkout's HEAD
-#   nohup setsid scripts/paper_dataset.sh /work/data/capture-v8 4276592 /work/data/capture-v7 \
-#     >> run.log 2>&1 < /dev/null &
+#   nohup setsid scripts/paper_dataset.sh /work/data/capture-v10 a874375 \
+#     >> /work/data/capture-v10/run.log 2>&1 < /dev/null &      # the data set of labeler v10
 #
 # With REUSE_ROOT (a data set of the same samples labelled with a smaller iteration budget,
 # e.g. an earlier run of this script), each step passes reuse=REUSE_ROOT/<split>: only the
 # rows whose label the budget below can change are labelled again (capgen/reuse.py), and the
 # shards REUSE_ROOT lacks are labelled in full.
 #
-# MOTIONS (environment, optional, space-separated) keeps only those motions' steps: labeler v9
-# changed only the one-step foot's labels, so its data set is `MOTIONS=one_step_foot
-# scripts/paper_dataset.sh /work/data/capture-v9 REV` (the other motions' v8 sets are v9 data).
+# MOTIONS (environment, optional, space-separated) keeps only those motions' steps, e.g.
+# `MOTIONS="one_step_palm_same one_step_palm_opposite"` (labeler v9 changed only the one-step
+# foot's labels, and its data set was `MOTIONS=one_step_foot scripts/paper_dataset.sh
+# /work/data/capture-v9 REV`). A one-step foot data set labelled with labeler v10's swing
+# weight retries cannot be a REUSE_ROOT (capgen/reuse.py).
 #
 # Layout: DATA_ROOT/code (the clone at REV with its own .venv), DATA_ROOT/{test,train}/<motion>/,
 # DATA_ROOT/mlflow.db (experiment capgen). Every step is resumable: rerun the same command after

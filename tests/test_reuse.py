@@ -47,10 +47,12 @@ SMALL = {"max_iterations": 5, "torque_slack": 1.1, "consensus_slack": 2.0}
 def _foot(
     budget: dict[str, Any] | None = None, samples: int = 6, shard_size: int = 2
 ) -> GenerationSettings:
-    """One-step foot samples (seed 21) with ``budget`` (default: the default budget)."""
+    """One-step foot samples (seed 21) with ``budget`` (default: the default budget), labelled
+    without labeler v10's swing-weight retries, which reuse refuses (see the test below)."""
     settings = GenerationSettings("one_step_foot", samples, 21, TALOS, shard_size=shard_size)
     optimizer = replace(settings.capture.optimizer, **(budget or {}))
-    return replace(settings, capture=replace(settings.capture, optimizer=optimizer))
+    capture = replace(settings.capture, optimizer=optimizer, foot_swing_retry_weights=())
+    return replace(settings, capture=capture)
 
 
 def _labels(out: Path, motion: str = "one_step_foot") -> pa.Table:
@@ -120,6 +122,21 @@ def _tamper(motion_dir: Path, index: int, row: int, **values: object) -> None:
         if entry["index"] == index:
             entry["sha256"] = written.sha256
     (motion_dir / MANIFEST_NAME).write_text(json.dumps(manifest))
+
+
+def test_a_foot_dataset_with_swing_weight_retries_is_not_reused() -> None:
+    """A v10 foot capture may be a retry's, and the shard does not say: a larger budget at
+    the first weight could capture at another touch-down, so the copy would not be exact."""
+    retrying = _foot(SMALL)
+    retrying = replace(
+        retrying, capture=replace(retrying.capture, foot_swing_retry_weights=(100.0,))
+    )
+    source = {"settings": json.loads(json.dumps(asdict(retrying)))}
+    with pytest.raises(ReuseError, match=r"foot_swing_retry_weights.*without reuse"):
+        check_reusable(source, asdict(retrying), "src")
+    # a palm dataset never retries: the setting does not stand in its way
+    palm = replace(retrying, motion="one_step_palm_same")
+    check_reusable({"settings": json.loads(json.dumps(asdict(palm)))}, asdict(palm), "src")
 
 
 def test_reuse_gives_the_dataset_a_full_labelling_gives(ray_session: str, tmp_path: Path) -> None:

@@ -43,10 +43,9 @@ def canonical_problem(problem: CaptureProblem) -> CaptureProblem:
     return canonical.moved(heading.inverse())
 
 
-#: The checks after the dynamics, which judge the whole-body motion: a one-step foot attempt
-#: that one of them rejects is solved again with each of
-#: :attr:`CaptureSettings.foot_swing_retry_weights` (the swinging foot's path weight shapes
-#: that motion, not the dynamics before it).
+#: The checks after the dynamics, which judge the whole-body motion that the swinging foot's
+#: path weight shapes: the touch-downs of a one-step foot problem with no capture that one of
+#: them rejected are solved again at each of :attr:`CaptureSettings.foot_swing_retry_weights`.
 FOOT_RETRY_REASONS: frozenset[str] = frozenset(
     {"kinematics_unreachable", "no_consensus", "torque_limit"}
 )
@@ -60,7 +59,8 @@ class CaptureSettings:
         dt: Knot spacing [s].
         zero_step_horizon: Horizon of a zero-step capture [s].
         post_touchdown_horizon: Horizon after touch-down of a one-step capture [s].
-        touchdown_times: Touch-down times tried in order, first success wins [s].
+        touchdown_times: Touch-down times tried in order, first success wins (at the
+            configured weights; see ``foot_swing_retry_weights``) [s].
         optimizer: Kino-dynamic optimiser settings.
         foot_swing_retry_weights: Weights of the swinging foot's path with which a one-step
             foot problem that ``optimizer.kinematics.w_swing_foot`` does not capture is
@@ -71,7 +71,13 @@ class CaptureSettings:
             negative label means "the search found no motion", and neither 100 (v8) nor 300
             (v9) finds every motion the other finds: on the 5,000 foot test samples v9
             gained 65 of v8's rejections and lost 11 of its captures (docs/benchmarks.md,
-            "Labeler v9"). Empty: no retry (v9) [1/(m/s)^2, 1/(rad/s)^2].
+            "Labeler v9"). Not retried: a rejection by the dynamics (their first pass does
+            not depend on the weight; later passes do, through the kinematics' reference, at
+            a cost not measured), and a touch-down pose that cannot be reached even
+            statically (``kinematics_unreachable`` with ``touchdown_error`` infinite: no
+            swing path, whatever its weight). A retry that cannot decide (``UNDECIDED``)
+            makes a negative label ``None``, as any attempt does. Empty: no retry (v9)
+            [1/(m/s)^2, 1/(rad/s)^2].
     """
 
     dt: float = 0.1
@@ -103,7 +109,7 @@ class CaptureSettings:
             if not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0.0):
                 raise ValueError(
                     f"foot_swing_retry_weights: {w!r} is not a positive weight; e.g. "
-                    "foot_swing_retry_weights=[100.0], or [] for no retry"
+                    "foot_swing_retry_weights=(100.0,), or () for no retry"
                 )
 
 
@@ -245,11 +251,13 @@ class CaptureLabeler:
             self.settings.touchdown_times if canonical.motion.is_one_step else (None,)
         )
         attempts: list[tuple[float | None, str]] = []
+        first_pass: list[tuple[float | None, KinoDynamicResult]] = []
         best: tuple[float | None, KinoDynamicResult] | None = None
         for touchdown in touchdowns:
             schedule = capture_schedule(canonical, self.robot, self.settings, touchdown)
             result = self.optimizer.optimize(schedule, state, keep_trajectories=keep_trajectories)
             attempts.append((touchdown, result.reason))
+            first_pass.append((touchdown, result))
             if best is None or _progress(result) > _progress(best[1]):
                 best = (touchdown, result)
             if result.feasible:
@@ -258,7 +266,7 @@ class CaptureLabeler:
         retry: list[float | None] = []
         if canonical.motion is CaptureMotion.ONE_STEP_FOOT and not best[1].feasible:
             # no capture: the touch-downs that a whole-body check rejected, at the retry weights
-            retry = [t for t, reason in attempts if reason in FOOT_RETRY_REASONS]
+            retry = [t for t, r in first_pass if _weight_may_change(r)]
         for touchdown in retry:
             schedule = capture_schedule(canonical, self.robot, self.settings, touchdown)
             for optimizer in self._foot_retry_optimizers():
@@ -302,6 +310,18 @@ class CaptureLabeler:
             np.linalg.LinAlgError,
         ) as e:
             return CaptureResult(None, f"error:{type(e).__name__}", solve_ms=_ms(t0))
+
+
+def _weight_may_change(result: KinoDynamicResult) -> bool:
+    """Whether another swinging-foot weight could change this rejected attempt: a whole-body
+    check rejected it (:data:`FOOT_RETRY_REASONS`), and not for a touch-down pose out of
+    reach even statically (no swing path was built, and none would be at any weight)."""
+    if result.reason not in FOOT_RETRY_REASONS:
+        return False
+    static_miss = result.reason == "kinematics_unreachable" and not math.isfinite(
+        result.residuals.get("touchdown_error", 0.0)
+    )
+    return not static_miss
 
 
 def _progress(result: KinoDynamicResult) -> int:

@@ -69,8 +69,9 @@ class KinematicsSettings:
             capture at 300 and pass every check (42 at 200, 59 at 500, 50 at 1000; a hard
             touch-down row, as the palms have, 29); the whole test set also loses 11 of v8's
             1,932 captures, so neither weight's search contains the other's: labeler v10
-            solves a foot attempt that a whole-body check rejects again at 100
-            (``CaptureSettings.foot_swing_retry_weights``). Palms keep 100: their
+            solves a foot problem that 300 does not capture again at 100, at the touch-downs
+            a whole-body check rejected (``CaptureSettings.foot_swing_retry_weights``).
+            Palms keep 100: their
             touch-down is a hard row, and 300 captured none of 40 of their
             ``kinematics_unreachable`` samples.
         w_chain: Swing chain's joints toward their joint-space path [1/(rad/s)^2].

@@ -602,38 +602,25 @@ def test_a_foot_step_that_weight_300_drives_over_a_torque_limit_captures_at_the_
     assert union.residuals["joint_velocity_ratio"] <= 1.0
 
 
-def test_only_a_swinging_foot_is_retried_and_only_after_a_whole_body_check(
+def test_a_foot_push_far_past_any_capture_is_rejected_by_the_dynamics_and_not_retried(
     labeler: CaptureLabeler,
 ) -> None:
-    """The retry weights are those of the swinging foot: a palm or zero-step attempt runs
-    once, and a foot attempt that the dynamics already rejects is not solved again (the
-    weight acts on the kinematics after it), nor is a capture (its touch-down stays the
-    first that the configured weight captures at)."""
-    assert {
-        "kinematics_unreachable",
-        "no_consensus",
-        "torque_limit",
-    } == labeler_module.FOOT_RETRY_REASONS
-    palm = labeler.label(_palm_on_a_wall_beside(labeler, 0.25, 0.25, -70.0))
-    assert len({t for t, _ in palm.attempts}) == len(palm.attempts)
+    """2.5 m/s to the right with the step to the left: every touch-down is dynamically
+    infeasible, a verdict the swinging foot's weight cannot change, so it is not solved
+    again at the retry weight (the search order itself: ``test_labeler_search.py``)."""
     far = {
         "motion": "one_step_foot",
         "stance_foot": "left",
         "stance_foot_pose": FOOT,
         "com_position": COM,
-        # 2.5 m/s to the right, the step to the left: far past any capture
         "linear_momentum": [0.0, -2.5 * labeler.robot.mass, 0.0],
         "capture_pose": [0.0, 0.40, 0.0, 0.0, 0.0, 0.0],
     }
     result = labeler.label(far)
     assert result.captured is False
-    assert all(reason == "dynamics_infeasible" for _, reason in result.attempts)
-    assert len(result.attempts) == len(labeler.settings.touchdown_times)
-    push = [0.0, -0.5 * labeler.robot.mass, 0.0]
-    step = {**far, "linear_momentum": push, "capture_pose": [0.0, -0.25, 0.0, 0.0, 0.0, 0.0]}
-    captured = labeler.label(step)
-    assert captured.captured is True
-    assert len({t for t, _ in captured.attempts}) == len(captured.attempts)
+    assert result.attempts == tuple(
+        (t, "dynamics_infeasible") for t in labeler.settings.touchdown_times
+    )
 
 
 @pytest.mark.parametrize("weight", [0.0, -100.0, math.inf, math.nan])
