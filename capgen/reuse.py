@@ -60,6 +60,12 @@ REUSE_CHECK_EVERY = 50
 #: Settings that may differ from the source's besides the budget: they change no label
 #: (``samples``: a longer or shorter dataset of the same shards).
 _FREE_FIELDS = frozenset({"samples"})
+#: The settings a ``cap-generate`` run can change: top-level fields and whole subtrees (the
+#: robot config), and ``capture.*`` fields by their dotted names, each with its command-line
+#: argument. A difference elsewhere is a labeler version's default, which no command line
+#: can match.
+_CLI_ROOTS = frozenset({"motion", "seed", "shard_size", "robot"})
+_CLI_FIELDS = {"capture.dt": "dt", "capture.optimizer.qp_backend": "qp_backend"}
 
 ReuseAction = Literal["copy", "earlier", "relabel"]
 
@@ -127,11 +133,17 @@ def check_reusable(source: Mapping[str, Any], settings: Mapping[str, Any], where
                 "smaller iteration budget can change any label; reuse only a dataset of a "
                 "budget at most this run's, or generate without reuse"
             )
+        argument = path[0] if path[0] in _CLI_ROOTS else _CLI_FIELDS.get(name)
+        remedy = (
+            f"set cap-generate's {argument} as the source had it"
+            if argument
+            else f"{name} is no cap-generate setting (the source was labelled by another "
+            "labeler version): label with the checkout that made the source"
+        )
         raise ReuseError(
             f"reuse: {where} was labelled with {name}={_short(old)}, this run has "
-            f"{_short(new)}: only a "
-            f"larger iteration budget ({', '.join(BUDGET_FIELDS)}) keeps labels; set {name} "
-            "as the source had it, or generate without reuse"
+            f"{_short(new)}: only a larger iteration budget ({', '.join(BUDGET_FIELDS)}) "
+            f"keeps labels; {remedy}, or generate without reuse"
         )
 
 

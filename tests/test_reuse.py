@@ -89,8 +89,16 @@ def test_only_a_larger_budget_and_the_sample_count_may_differ_from_the_source() 
     check_reusable(source, asdict(_foot(SMALL, samples=8)), "src")
     with pytest.raises(ReuseError, match=r"capture\.optimizer\.max_iterations=5, this run has 4"):
         check_reusable(source, asdict(_foot({**SMALL, "max_iterations": 4})), "src")
-    with pytest.raises(ReuseError, match=r"capture\.optimizer\.tol_touchdown=0\.01"):
+    with pytest.raises(
+        ReuseError, match=r"tol_touchdown=0\.01.*no cap-generate setting.*checkout that made"
+    ):
         check_reusable(source, asdict(_foot({**SMALL, "tol_touchdown": 0.02})), "src")
+    with pytest.raises(ReuseError, match=r"capture\.dt=0\.1.*set cap-generate's dt as the source"):
+        check_reusable(
+            source,
+            asdict(replace(_foot(SMALL), capture=replace(_foot(SMALL).capture, dt=0.05))),
+            "src",
+        )
     small = _foot(SMALL)
     other = replace(small, capture=replace(small.capture, touchdown_times=(0.2, 0.4)))
     with pytest.raises(
