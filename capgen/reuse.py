@@ -120,7 +120,7 @@ def check_reusable(source: Mapping[str, Any], settings: Mapping[str, Any], where
             "capture does not record which swing weight found it, so a larger budget can "
             "move its touch-down; generate the one-step foot without reuse"
         )
-    for path, old, new in _differences(stored, as_stored, ()):
+    for path, old, new in settings_differences(stored, as_stored, ()):
         name = ".".join(path)
         if len(path) == 1 and path[0] in _FREE_FIELDS:
             continue
@@ -152,14 +152,15 @@ def _short(value: Any, limit: int = 80) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _differences(
-    old: Any, new: Any, path: tuple[str, ...]
+def settings_differences(
+    old: Any, new: Any, path: tuple[str, ...] = ()
 ) -> list[tuple[tuple[str, ...], Any, Any]]:
-    """``(path, old, new)`` of every leaf where two JSON trees differ (a list is a leaf)."""
+    """``(path, old, new)`` of every leaf where two JSON trees differ (a list is a leaf), e.g.
+    two manifests' ``settings``."""
     if isinstance(old, Mapping) and isinstance(new, Mapping):
         found = []
         for key in sorted(set(old) | set(new)):
-            found += _differences(old.get(key), new.get(key), (*path, str(key)))
+            found += settings_differences(old.get(key), new.get(key), (*path, str(key)))
         return found
     return [] if old == new else [(path, old, new)]
 

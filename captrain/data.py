@@ -22,9 +22,10 @@ rule of :mod:`captrain.registry` compares models on it.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -34,6 +35,10 @@ from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from capgen.shards import MANIFEST_NAME, file_sha256, read_manifest, validate_dataset
 from captrain.errors import CaptrainError, FeatureSchemaError, InvalidDatasetError
+
+#: The entries of a manifest's ``settings`` that decide a label (the rest, ``motion``,
+#: ``samples``, ``seed``, ``shard_size``, choose which problems are labelled).
+LABELER_SETTINGS = ("capture", "robot")
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,8 @@ class LabelledData:
             ``None``: not read); not part of the examples hash.
         touchdown_times_s: The touch-down times [s] the labeler tried, from the manifest's
             settings (``None``: not known, e.g. shards read without their manifest).
+        labeler_settings: What decided the labels, from the manifest's settings: its
+            ``capture`` (labeler) and ``robot`` entries (``None``: not known).
     """
 
     motion: str
@@ -72,6 +79,7 @@ class LabelledData:
     touchdown_s: npt.NDArray[np.float64] | None = None
     reasons: npt.NDArray[np.str_] | None = None
     touchdown_times_s: tuple[float, ...] | None = None
+    labeler_settings: Mapping[str, Any] | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -112,12 +120,15 @@ def load_motion(root: Path, motion: str) -> LabelledData:
     if str(version) != str(FEATURE_SCHEMA_VERSION):
         raise FeatureSchemaError(f"{folder / MANIFEST_NAME}", FEATURE_SCHEMA_VERSION, version)
     shard_hashes = "\n".join(str(e["sha256"]) for e in manifest["shards"])
-    times = manifest.get("settings", {}).get("capture", {}).get("touchdown_times")
+    settings = manifest.get("settings", {})
+    times = settings.get("capture", {}).get("touchdown_times")
+    labeler = {k: settings[k] for k in LABELER_SETTINGS if k in settings}
     return replace(
         read_shards([folder / str(e["file"]) for e in manifest["shards"]], motion),
         manifest_sha256=file_sha256(folder / MANIFEST_NAME),
         content_sha256=hashlib.sha256(shard_hashes.encode()).hexdigest(),
         touchdown_times_s=None if times is None else tuple(float(t) for t in times),
+        labeler_settings=labeler or None,
     )
 
 

@@ -39,6 +39,7 @@ from capgen.capture.labeler import CaptureSettings
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION
 from capgen.kinodynamics.optimizer import REASONS, UNDECIDED
+from capgen.reuse import settings_differences
 from captrain.data import LabelledData, split, subset_mask
 from captrain.errors import CaptrainError
 from captrain.metrics import ClassificationReport, classification_report
@@ -217,6 +218,25 @@ def check_test_is_separate(data: LabelledData, test_data: LabelledData) -> None:
             f"test_data: {len(shared)} of its {len(test_data)} samples are also in data "
             f"(e.g. {shared[0]}; a sample_id holds the generation seed): a test set must be "
             "generated separately, with another seed= than the training data"
+        )
+
+
+def check_same_labeler(data: LabelledData, test_data: LabelledData) -> None:
+    """Refuse a test set labelled with other labeler or robot settings than the training
+    data (e.g. another labeler version's defaults): its accuracy would measure the
+    difference of the labelers as well as the model's errors. Unknown settings (data read
+    without a manifest) are not compared."""
+    if data.labeler_settings is None or test_data.labeler_settings is None:
+        return
+    found = settings_differences(data.labeler_settings, test_data.labeler_settings)
+    if found:
+        path, old, new = found[0]
+        more = f" and {len(found) - 1} more" if len(found) > 1 else ""
+        raise CaptrainError(
+            f"test_data: labelled with {'.'.join(path)}={new!r}, data with {old!r}{more}: "
+            "test a model on labels of the labeler it learnt from (generate the test set with "
+            "the same checkout and settings, another seed=), or set "
+            "allow_labeler_mismatch=true to score it on another labeler's labels on purpose"
         )
 
 

@@ -37,6 +37,7 @@ register: true            # register capturability-<motion>, apply the champion 
 accuracy_floor: 0.9       # [-] test accuracy needed to become champion
 min_test_samples: 5000    # [-] test samples needed per motion (5,000: accuracy known to about
                           # half a point; lower it for a small experiment)
+allow_labeler_mismatch: false  # score on a test set of other labeler/robot settings than data
 model:
   hidden_units: null      # [-] width of every hidden layer, replacing hidden's widths (the
                           # sweep name: cap-train -m model.hidden_units=128,256 train.lr=5e-5,1e-4)

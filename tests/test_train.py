@@ -58,6 +58,7 @@ from captrain.train import (
     PLATEAU_CUTS_TO_STOP,
     REASON_CLASSES,
     TrainSettings,
+    check_same_labeler,
     reason_classes_of,
     reason_targets,
     touchdown_targets_of,
@@ -392,6 +393,48 @@ def test_test_set_sharing_samples_with_the_training_data_is_refused(
     with pytest.raises(CaptrainError, match=r"test_data: 5\d\d of its 5\d\d samples are also"):
         train_cli.run(_cfg((datasets[0], datasets[0]), uri))
     assert not (tmp_path / "mlflow.db").exists()
+
+
+def _with_labeler(source: Path, target: Path, max_iterations: int) -> Path:
+    """A copy of a synthetic dataset whose manifest says it was labelled with
+    ``max_iterations`` (as a cap-generate manifest's ``settings`` would)."""
+    shutil.copytree(source, target)
+    manifest_path = target / "zero_step" / shards.MANIFEST_NAME
+    manifest = json.loads(manifest_path.read_text())
+    settings = {"capture": {"optimizer": {"max_iterations": max_iterations}}, "robot": {"n": 1}}
+    manifest["settings"] = {**settings, "seed": max_iterations, "samples": 1}
+    manifest_path.write_text(json.dumps(manifest))
+    return target
+
+
+def test_a_test_set_of_another_labeler_is_refused_unless_asked_for(
+    datasets: tuple[Path, Path], tmp_path: Path
+) -> None:
+    train_dir = _with_labeler(datasets[0], tmp_path / "train", 20)
+    same = _with_labeler(datasets[1], tmp_path / "same", 20)
+    other = _with_labeler(datasets[1], tmp_path / "other", 5)
+    data = load_motion(train_dir, "zero_step")
+    assert data.labeler_settings == {
+        "capture": {"optimizer": {"max_iterations": 20}},
+        "robot": {"n": 1},
+    }  # seed and samples choose problems, not labels: not compared
+    check_same_labeler(data, load_motion(same, "zero_step"))
+    with pytest.raises(
+        CaptrainError,
+        match=r"test_data: labelled with capture\.optimizer\.max_iterations=5, data with 20.*"
+        r"allow_labeler_mismatch=true",
+    ):
+        check_same_labeler(data, load_motion(other, "zero_step"))
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    with pytest.raises(CaptrainError, match="allow_labeler_mismatch"):
+        train_cli.run(_cfg((train_dir, other), uri, register=False))
+    assert not (tmp_path / "mlflow.db").exists()  # refused before any run
+    (outcome,) = train_cli.run(
+        _cfg((train_dir, other), uri, register=False, allow_labeler_mismatch=True)
+    )
+    assert outcome.result.test.n == len(load_motion(other, "zero_step"))  # scored on them
+    # data without manifest settings (older or synthetic sets) is not compared
+    check_same_labeler(load_motion(datasets[0], "zero_step"), load_motion(other, "zero_step"))
 
 
 def test_invalid_shard_is_refused_naming_the_file(tmp_path: Path) -> None:

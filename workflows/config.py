@@ -283,6 +283,10 @@ class TrainConfig:
         min_test_samples: Test samples a motion needs at least, unlabelled ones included (the
             issue's 5,000 give the accuracy to about half a point; set it lower for a small
             experiment) [-].
+        allow_labeler_mismatch: Score on a test set labelled with other labeler or robot
+            settings than the training data (the manifests' ``capture`` and ``robot``
+            entries), e.g. to measure a model on a newer labeler's labels; refused by
+            default, naming the first difference.
         model: ``model.hidden_units``, the sweep example's name for the layer width.
         train: ``train.lr``, the sweep example's name for ``learning_rate``.
         mlflow: MLflow settings (experiment ``captrain``).
@@ -311,6 +315,7 @@ class TrainConfig:
     register: bool = True
     accuracy_floor: float = 0.9
     min_test_samples: int = 5000
+    allow_labeler_mismatch: bool = False
     model: SweepModelNames = field(default_factory=SweepModelNames)
     train: SweepTrainNames = field(default_factory=SweepTrainNames)
     mlflow: MlflowConfig = field(default_factory=lambda: MlflowConfig(experiment="captrain"))

@@ -53,7 +53,14 @@ from captrain.registry import (
     version_tags,
 )
 from captrain.shipped import redact_uri
-from captrain.train import EpochLog, TrainResult, TrainSettings, check_test_is_separate, train
+from captrain.train import (
+    EpochLog,
+    TrainResult,
+    TrainSettings,
+    check_same_labeler,
+    check_test_is_separate,
+    train,
+)
 from workflows.config import CONF_DIR, TrainConfig
 from workflows.generate import (
     absolute_tracking_uri,
@@ -140,6 +147,8 @@ def run(cfg: TrainConfig) -> list[MotionOutcome]:
     tests = {m: load_motion(Path(cfg.test_data), m) for m in motions}
     for motion, test in tests.items():  # all refused before any run
         check_test_is_separate(data[motion], test)
+        if not cfg.allow_labeler_mismatch:
+            check_same_labeler(data[motion], test)
         samples = len(test) + test.dropped_null
         if samples < cfg.min_test_samples:
             raise CaptrainError(
