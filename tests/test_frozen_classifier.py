@@ -14,6 +14,7 @@ from captrain.inference import CapturabilityModel
 from captrain.model import CapturabilityClassifier, ClassifierSpec, FrozenClassifier
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
+SHIPPED = sorted(p.parent for p in MODELS.glob("*/MLmodel"))
 
 
 def _classifier(ensemble: int, seed: int) -> CapturabilityClassifier:
@@ -76,11 +77,9 @@ def test_a_member_of_an_unknown_architecture_is_refused() -> None:
         FrozenClassifier(classifier)
 
 
-@pytest.mark.parametrize("motion", ["zero_step", "one_step_foot"])
-def test_a_shipped_model_predicts_through_the_frozen_copy_as_its_module(motion: str) -> None:
-    if not (MODELS / motion / "MLmodel").exists():
-        pytest.skip(f"no shipped {motion} model")
-    model = CapturabilityModel.load(MODELS / motion)
+@pytest.mark.parametrize("folder", SHIPPED, ids=[f.name for f in SHIPPED])
+def test_a_shipped_model_predicts_through_the_frozen_copy_as_its_module(folder: Path) -> None:
+    model = CapturabilityModel.load(folder)
     x = np.random.default_rng(2).normal(size=(200, len(model.feature_names)))
     np.testing.assert_allclose(
         model.predict_proba(x), model.classifier.predict_proba(x), rtol=1e-6, atol=1e-9
