@@ -72,12 +72,13 @@ class CaptureSettings:
             (v9) finds every motion the other finds: on the 5,000 foot test samples v9
             gained 65 of v8's rejections and lost 11 of its captures (docs/benchmarks.md,
             "Labeler v9"). Not retried: a rejection by the dynamics (their first pass does
-            not depend on the weight; later passes do, through the kinematics' reference, at
-            a cost not measured), and a touch-down pose that cannot be reached even
-            statically (``kinematics_unreachable`` with ``touchdown_error`` infinite: no
-            swing path, whatever its weight). A retry that cannot decide (``UNDECIDED``)
-            makes a negative label ``None``, as any attempt does. Empty: no retry (v9)
-            [1/(m/s)^2, 1/(rad/s)^2].
+            not depend on the weight; later passes do, through the kinematics' reference,
+            but only 3 of 623 rejections on 400 foot test samples came there, and none of
+            them captures at 100: "Labeler v10"), and a touch-down pose that cannot be
+            reached even statically (``kinematics_unreachable`` with ``touchdown_error``
+            infinite: no swing path, whatever its weight). A retry that cannot decide
+            (``UNDECIDED``) makes a negative label ``None``, as any attempt does. Empty: no
+            retry (v9) [1/(m/s)^2, 1/(rad/s)^2].
     """
 
     dt: float = 0.1
