@@ -97,6 +97,7 @@ def with_overrides(
         "motion",
         "model",
         "train",
+        "allow_labeler_mismatch",  # cap-train's check of test_data; this script has none
     } | {"model.hidden_units", "train.lr"}
     for item in overrides:
         name, sep, _ = item.partition("=")

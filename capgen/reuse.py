@@ -141,13 +141,14 @@ def check_reusable(source: Mapping[str, Any], settings: Mapping[str, Any], where
             "labeler version): label with the checkout that made the source"
         )
         raise ReuseError(
-            f"reuse: {where} was labelled with {name}={_short(old)}, this run has "
-            f"{_short(new)}: only a larger iteration budget ({', '.join(BUDGET_FIELDS)}) "
+            f"reuse: {where} was labelled with {name}={short_repr(old)}, this run has "
+            f"{short_repr(new)}: only a larger iteration budget ({', '.join(BUDGET_FIELDS)}) "
             f"keeps labels; {remedy}, or generate without reuse"
         )
 
 
-def _short(value: Any, limit: int = 80) -> str:
+def short_repr(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (for messages that quote settings)."""
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
 

@@ -36,8 +36,10 @@ from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from capgen.shards import MANIFEST_NAME, file_sha256, read_manifest, validate_dataset
 from captrain.errors import CaptrainError, FeatureSchemaError, InvalidDatasetError
 
-#: The entries of a manifest's ``settings`` that decide a label (the rest, ``motion``,
-#: ``samples``, ``seed``, ``shard_size``, choose which problems are labelled).
+#: The entries of a manifest's ``settings`` that the labels of a test set must share with
+#: those of the training data: the labeler's (``capture``) and the robot's (which also holds
+#: the sampler's reach). ``motion``, ``samples``, ``seed`` and ``shard_size`` only choose
+#: which problems are labelled.
 LABELER_SETTINGS = ("capture", "robot")
 
 

@@ -162,10 +162,10 @@ class FrozenClassifier:
     It computes the same probability (the same normalisation in float64, the same float32
     layers, the capture logit only) with plain tensor operations: no ``nn.Module`` calls,
     no mode switches, no dropout layers, and no auxiliary outputs, which inference never
-    uses. That overhead was about a quarter of a 300-query batch
-    (``benchmarks/inference.py``, which times both). The copy does not follow later changes of
-    the classifier's weights: freeze a trained classifier, and freeze it again after training
-    it more.
+    uses. That overhead was a tenth to a fifth of a 300-query batch on an idle core, up to a
+    quarter with the cores shared (``benchmarks/inference.py``, which times both). The copy
+    does not follow later changes of the classifier's weights: freeze a trained classifier,
+    and freeze it again after training it more.
     """
 
     def __init__(self, classifier: CapturabilityClassifier) -> None:
@@ -196,7 +196,9 @@ class FrozenClassifier:
 
     def predict_proba(self, features: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Calibrated probability of capture of a batch ``(n, d)`` (or one row ``(d,)``)."""
-        x = torch.as_tensor(np.atleast_2d(np.asarray(features, dtype=np.float64)))
+        # a copy, as the module's path makes: a read-only or negatively strided array (a
+        # memmap, a reversed view) is not something torch.as_tensor can share
+        x = torch.as_tensor(np.atleast_2d(np.array(features, dtype=np.float64)))
         if x.ndim != 2 or x.shape[1] != len(self.spec.feature_names):
             raise ValueError(
                 f"expected {len(self.spec.feature_names)} feature columns "

@@ -39,7 +39,7 @@ from capgen.capture.labeler import CaptureSettings
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION
 from capgen.kinodynamics.optimizer import REASONS, UNDECIDED
-from capgen.reuse import settings_differences
+from capgen.reuse import settings_differences, short_repr
 from captrain.data import LabelledData, split, subset_mask
 from captrain.errors import CaptrainError
 from captrain.metrics import ClassificationReport, classification_report
@@ -225,7 +225,12 @@ def check_same_labeler(data: LabelledData, test_data: LabelledData) -> None:
     """Refuse a test set labelled with other labeler or robot settings than the training
     data (e.g. another labeler version's defaults): its accuracy would measure the
     difference of the labelers as well as the model's errors. Unknown settings (data read
-    without a manifest) are not compared."""
+    without a manifest) are not compared.
+
+    The check is of settings only, and conservative: a setting that does not touch this
+    motion's labels (``foot_swing_retry_weights`` for a palm) is compared too, and a labeler
+    change made in code alone, with no new setting, is not seen (the shards' code versions
+    tell those apart)."""
     if data.labeler_settings is None or test_data.labeler_settings is None:
         return
     found = settings_differences(data.labeler_settings, test_data.labeler_settings)
@@ -233,7 +238,8 @@ def check_same_labeler(data: LabelledData, test_data: LabelledData) -> None:
         path, old, new = found[0]
         more = f" and {len(found) - 1} more" if len(found) > 1 else ""
         raise CaptrainError(
-            f"test_data: labelled with {'.'.join(path)}={new!r}, data with {old!r}{more}: "
+            f"test_data: labelled with {'.'.join(path)}={short_repr(new)}, data with "
+            f"{short_repr(old)}{more}: "
             "test a model on labels of the labeler it learnt from (generate the test set with "
             "the same checkout and settings, another seed=), or set "
             "allow_labeler_mismatch=true to score it on another labeler's labels on purpose"

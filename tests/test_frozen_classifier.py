@@ -50,6 +50,10 @@ def test_the_frozen_copy_gives_the_classifier_s_probabilities(ensemble: int) -> 
     assert 0.05 < np.mean(expected > 0.5) < 0.95  # not a saturated, all-one-class test
     # one row, as the classifier takes it
     np.testing.assert_allclose(frozen.predict_proba(x[0]), expected[:1], rtol=1e-6, atol=1e-9)
+    # a reversed view and a read-only array, as the classifier takes them
+    np.testing.assert_allclose(frozen.predict_proba(x[::-1]), expected[::-1], rtol=1e-6, atol=1e-9)
+    x.setflags(write=False)
+    np.testing.assert_allclose(frozen.predict_proba(x), expected, rtol=1e-6, atol=1e-9)
 
 
 def test_the_frozen_copy_does_not_follow_later_training() -> None:
