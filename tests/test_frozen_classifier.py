@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +54,10 @@ def test_the_frozen_copy_gives_the_classifier_s_probabilities(ensemble: int) -> 
     # a reversed view and a read-only array, as the classifier takes them
     np.testing.assert_allclose(frozen.predict_proba(x[::-1]), expected[::-1], rtol=1e-6, atol=1e-9)
     x.setflags(write=False)
-    np.testing.assert_allclose(frozen.predict_proba(x), expected, rtol=1e-6, atol=1e-9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # torch warns when it is given a read-only array
+        read_only = frozen.predict_proba(x)
+    np.testing.assert_allclose(read_only, expected, rtol=1e-6, atol=1e-9)
 
 
 def test_the_frozen_copy_does_not_follow_later_training() -> None:
