@@ -98,6 +98,7 @@ def with_overrides(
         "model",
         "train",
         "allow_labeler_mismatch",  # cap-train's check of test_data; this script has none
+        "allow_incomplete_data",  # this script reads the finished shards anyway
     } | {"model.hidden_units", "train.lr"}
     for item in overrides:
         name, sep, _ = item.partition("=")

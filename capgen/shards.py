@@ -366,15 +366,34 @@ def _schema_difference(actual: list[dict[str, Any]], expected: list[dict[str, An
     return f"types or nullability differ: {bad}"
 
 
-def validate_motion_dir(motion_dir: Path) -> list[Problem]:
-    """Every problem of one motion folder (see :func:`validate_dataset`)."""
+def finished_entries(manifest: Mapping[str, Any]) -> list[Mapping[str, Any]]:
+    """The shard entries of a manifest that a generation has finished: those with their
+    ``sha256`` recorded (a running or stopped generation records ``null`` for the rest)."""
+    return [e for e in manifest["shards"] if isinstance(e, Mapping) and e.get("sha256")]
+
+
+def validate_motion_dir(motion_dir: Path, *, finished_only: bool = False) -> list[Problem]:
+    """Every problem of one motion folder (see :func:`validate_dataset`); with
+    ``finished_only``, of its finished shards only (:func:`finished_entries`)."""
     motion_dir = Path(motion_dir)
     try:
         manifest = read_manifest(motion_dir)
     except ShardError as e:
         return [Problem(motion_dir / MANIFEST_NAME, str(e))]
     problems: list[Problem] = []
-    if not manifest.get("complete", False):
+    if finished_only:
+        entries = finished_entries(manifest)
+        if not entries:
+            problems.append(
+                Problem(
+                    motion_dir / MANIFEST_NAME,
+                    "no finished shard yet (none has its sha256 in the manifest); wait for "
+                    "the generation to write some, or rerun its cap-generate command",
+                )
+            )
+    else:
+        entries = list(manifest["shards"])
+    if not finished_only and not manifest.get("complete", False):
         totals = manifest.get("totals", {})
         failed = [e for e in manifest["shards"] if isinstance(e, Mapping) and e.get("failed")]
         failures = (
@@ -396,7 +415,7 @@ def validate_motion_dir(motion_dir: Path) -> list[Problem]:
     for path in sorted(motion_dir.glob("part-*.parquet")):
         if path.name not in listed:
             problems.append(Problem(path, "not in the manifest"))
-    for entry in manifest["shards"]:
+    for entry in entries:
         path = motion_dir / entry["file"]
         ids = sample_ids(manifest["motion"], manifest["seed"], entry["index"], entry["rows"])
         reason = check_shard(path, manifest["columns"], ids, manifest["config_hash"])
@@ -415,7 +434,7 @@ def motion_dirs(root: Path) -> list[Path]:
     return sorted(p for p in root.iterdir() if p.is_dir() and (p / MANIFEST_NAME).is_file())
 
 
-def validate_dataset(root: Path) -> list[Problem]:
+def validate_dataset(root: Path, *, finished_only: bool = False) -> list[Problem]:
     """Check every shard of a dataset; an empty list means it is whole.
 
     ``root`` is a dataset folder (``DIR`` with ``DIR/<motion>/_manifest.json``) or one motion
@@ -425,6 +444,11 @@ def validate_dataset(root: Path) -> list[Problem]:
     and no ``sample_id`` may appear twice, across motions included. A subfolder of a dataset
     folder with ``part-*`` files but no manifest is a problem too, and so is a missing motion
     of a dataset generated with ``motion=all`` (its manifests say so).
+
+    With ``finished_only`` a generation that is still running (or was stopped) passes when
+    every shard it has finished (:func:`finished_entries`) passes these checks: the
+    ``incomplete`` flag and the shards not yet written are not problems, a finished shard
+    that is missing or changed still is, and so is a folder with no finished shard.
     """
     root = Path(root)
     if not root.is_dir():
@@ -432,7 +456,9 @@ def validate_dataset(root: Path) -> list[Problem]:
     folders = motion_dirs(root)
     if not folders:
         return [Problem(root, f"no <motion>/{MANIFEST_NAME} below this folder")]
-    problems = [p for folder in folders for p in validate_motion_dir(folder)]
+    problems = [
+        p for folder in folders for p in validate_motion_dir(folder, finished_only=finished_only)
+    ]
     problems += _duplicates(folders)
     if folders != [root]:  # a dataset folder: a motion folder without its manifest is bad too
         orphans = []
@@ -514,6 +540,7 @@ __all__ = [
     "build_shard_table",
     "check_shard",
     "file_sha256",
+    "finished_entries",
     "make_dirs_durable",
     "motion_dirs",
     "raw_column_names",

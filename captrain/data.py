@@ -22,6 +22,7 @@ rule of :mod:`captrain.registry` compares models on it.
 from __future__ import annotations
 
 import hashlib
+import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -33,7 +34,12 @@ import pyarrow.dataset as pads
 
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
-from capgen.shards import MANIFEST_NAME, file_sha256, read_manifest, validate_dataset
+from capgen.shards import (
+    MANIFEST_NAME,
+    finished_entries,
+    read_manifest,
+    validate_dataset,
+)
 from captrain.errors import CaptrainError, FeatureSchemaError, InvalidDatasetError
 
 #: The entries of a manifest's ``settings`` that the labels of a test set must share with
@@ -67,6 +73,9 @@ class LabelledData:
             settings (``None``: not known, e.g. shards read without their manifest).
         labeler_settings: What decided the labels, from the manifest's settings: its
             ``capture`` (labeler) and ``robot`` entries (``None``: not known).
+        shards_used: Shard files read (0: not read through a manifest).
+        shards_planned: Shards the manifest plans; more than ``shards_used`` when a
+            generation still running was read (:func:`load_motion` ``finished_only``).
     """
 
     motion: str
@@ -82,6 +91,14 @@ class LabelledData:
     reasons: npt.NDArray[np.str_] | None = None
     touchdown_times_s: tuple[float, ...] | None = None
     labeler_settings: Mapping[str, Any] | None = None
+    shards_used: int = 0
+    shards_planned: int = 0
+
+    @property
+    def complete(self) -> bool:
+        """Whether every planned shard was read (``False`` also when not read through a
+        manifest)."""
+        return self.shards_planned > 0 and self.shards_used == self.shards_planned
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -111,26 +128,40 @@ def motion_dir_of(root: Path, motion: str) -> Path:
     raise CaptrainError(f"no {motion}/{MANIFEST_NAME} under {root}: is it a capgen dataset?")
 
 
-def load_motion(root: Path, motion: str) -> LabelledData:
-    """Validate and read one motion of the dataset at ``root`` (see the module doc)."""
+def load_motion(root: Path, motion: str, *, finished_only: bool = False) -> LabelledData:
+    """Validate and read one motion of the dataset at ``root`` (see the module doc).
+
+    With ``finished_only`` the dataset may still be generating (or have been stopped): its
+    finished shards are validated in full and read, the rest are left out, and the result
+    says how many of the planned shards it holds (``shards_used`` of ``shards_planned``).
+    Its ``manifest_sha256`` is that of the manifest as read, which a running generation
+    rewrites; ``content_sha256`` is that of the shards read, the data's identity.
+    """
     folder = motion_dir_of(root, motion)
-    problems = validate_dataset(folder)
+    # read once, before validating: a running generation rewrites the manifest, and the
+    # shards this copy lists as finished are among those the validation below checks
+    raw = (folder / MANIFEST_NAME).read_bytes()
+    problems = validate_dataset(folder, finished_only=finished_only)
     if problems:
         raise InvalidDatasetError(str(folder), problems)
-    manifest = read_manifest(folder)
+    manifest_sha256 = hashlib.sha256(raw).hexdigest()
+    manifest = json.loads(raw)
     version = manifest.get("feature_schema_version")
     if str(version) != str(FEATURE_SCHEMA_VERSION):
         raise FeatureSchemaError(f"{folder / MANIFEST_NAME}", FEATURE_SCHEMA_VERSION, version)
-    shard_hashes = "\n".join(str(e["sha256"]) for e in manifest["shards"])
+    entries = finished_entries(manifest) if finished_only else list(manifest["shards"])
+    shard_hashes = "\n".join(str(e["sha256"]) for e in entries)
     settings = manifest.get("settings", {})
     times = settings.get("capture", {}).get("touchdown_times")
     labeler = {k: settings[k] for k in LABELER_SETTINGS if k in settings}
     return replace(
-        read_shards([folder / str(e["file"]) for e in manifest["shards"]], motion),
-        manifest_sha256=file_sha256(folder / MANIFEST_NAME),
+        read_shards([folder / str(e["file"]) for e in entries], motion),
+        manifest_sha256=manifest_sha256,
         content_sha256=hashlib.sha256(shard_hashes.encode()).hexdigest(),
         touchdown_times_s=None if times is None else tuple(float(t) for t in times),
         labeler_settings=labeler or None,
+        shards_used=len(entries),
+        shards_planned=len(manifest["shards"]),
     )
 
 

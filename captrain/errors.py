@@ -16,12 +16,14 @@ class InvalidDatasetError(CaptrainError):
         problems: One ``"<file>: <reason>"`` line per bad file.
     """
 
-    def __init__(self, root: str, problems: Sequence[object]) -> None:
+    def __init__(self, root: str, problems: Sequence[object], hint: str = "") -> None:
+        self.root = root
         self.problems = [str(p) for p in problems]
         lines = "\n  ".join(self.problems)
         super().__init__(
             f"dataset {root} failed validation ({len(self.problems)} problems); run "
             f"`cap-validate out={root} repair=true` or regenerate:\n  {lines}"
+            + (f"\n{hint}" if hint else "")
         )
 
 

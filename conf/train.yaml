@@ -38,6 +38,8 @@ accuracy_floor: 0.9       # [-] test accuracy needed to become champion
 min_test_samples: 5000    # [-] test samples needed per motion (5,000: accuracy known to about
                           # half a point; lower it for a small experiment)
 allow_labeler_mismatch: false  # score on a test set of other labeler/robot settings than data
+allow_incomplete_data: false   # train on the finished shards of a data set still generating
+                               # (each validated; the run logs how many of the planned ones)
 model:
   hidden_units: null      # [-] width of every hidden layer, replacing hidden's widths (the
                           # sweep name: cap-train -m model.hidden_units=128,256 train.lr=5e-5,1e-4)

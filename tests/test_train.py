@@ -331,6 +331,59 @@ def test_read_shards_of_a_running_generation_and_its_learning_curve(
     assert full["accuracy"] > 0.8  # the known linear rule is learnt
 
 
+def _stopped_generation(source: Path, target: Path, unfinished: int) -> Path:
+    """A copy of the complete dataset ``source`` as a generation stopped before its last
+    ``unfinished`` shards looks: those files absent, their ``sha256`` null in the
+    manifest, which is flagged incomplete."""
+    folder = target / "zero_step"
+    shutil.copytree(source / "zero_step", folder)
+    manifest = json.loads((folder / shards.MANIFEST_NAME).read_text())
+    manifest["complete"] = False
+    for entry in manifest["shards"][len(manifest["shards"]) - unfinished :]:
+        (folder / entry["file"]).unlink()
+        entry["sha256"] = None
+    (folder / shards.MANIFEST_NAME).write_text(json.dumps(manifest))
+    return folder
+
+
+def test_a_stopped_generation_trains_on_its_finished_shards_only_when_asked(
+    datasets: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """cap-train refuses a generation that is not finished and names the way out;
+    ``allow_incomplete_data=true`` trains on its finished shards, each still validated,
+    and the run records how many of the planned shards it had."""
+    running = tmp_path / "running"
+    folder = _stopped_generation(datasets[0], running, unfinished=1)
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    with pytest.raises(InvalidDatasetError, match=r"incomplete(?s:.)*allow_incomplete_data=true"):
+        train_cli.run(_cfg((running, datasets[1]), uri))
+    assert not (tmp_path / "mlflow.db").exists()
+
+    assert shards.validate_dataset(running, finished_only=True) == []
+    data = load_motion(running, "zero_step", finished_only=True)
+    whole = load_motion(datasets[0], "zero_step")
+    assert (data.shards_used, data.shards_planned, data.complete) == (3, 4, False)
+    assert (whole.shards_used, whole.shards_planned, whole.complete) == (4, 4, True)
+    assert len(data) + data.dropped_null == 450 and set(data.sample_ids) < set(whole.sample_ids)
+    assert data.content_sha256 not in ("", whole.content_sha256)
+
+    (outcome,) = train_cli.run(_cfg((running, datasets[1]), uri, allow_incomplete_data=True))
+    run = MlflowClient(uri, uri).get_run(outcome.run_id)
+    assert run.data.metrics["dataset_shards_used"] == 3
+    assert run.data.metrics["dataset_shards_planned"] == 4
+    assert run.data.metrics["rows"] == len(data)
+    assert run.data.tags["dataset_complete"] == "false"
+    assert run.data.params["allow_incomplete_data"] == "True"
+
+    # a finished shard that is gone or changed is still refused, and so is a folder with none
+    (folder / "part-00000.parquet").unlink()
+    with pytest.raises(InvalidDatasetError, match=r"part-00000.parquet: missing"):
+        load_motion(running, "zero_step", finished_only=True)
+    empty = _stopped_generation(datasets[0], tmp_path / "empty", unfinished=4)
+    with pytest.raises(InvalidDatasetError, match=r"no finished shard yet"):
+        load_motion(empty.parent, "zero_step", finished_only=True)
+
+
 def test_non_finite_feature_is_refused_naming_the_column(tmp_path: Path) -> None:
     folder = write_synthetic_dataset(tmp_path, samples=40, shard_size=20, null_fraction=0.0)
     shard = folder / "part-00001.parquet"

@@ -38,7 +38,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from capgen.capture.problem import MOTIONS
 from captrain.data import LabelledData, load_motion, motion_dir_of
-from captrain.errors import CaptrainError
+from captrain.errors import CaptrainError, InvalidDatasetError
 from captrain.inference import CapturabilityModel
 from captrain.metrics import classification_report
 from captrain.plots import save_figures
@@ -143,7 +143,7 @@ def run(cfg: TrainConfig) -> list[MotionOutcome]:
     motions = motions_of(cfg.motion)
     settings = settings_of(cfg)
     check_run_settings(cfg)
-    data = {m: load_motion(Path(cfg.data), m) for m in motions}  # validates first
+    data = {m: _load_training_data(cfg, m) for m in motions}  # validates first
     tests = {m: load_motion(Path(cfg.test_data), m) for m in motions}
     for motion, test in tests.items():  # all refused before any run
         check_test_is_separate(data[motion], test)
@@ -180,6 +180,21 @@ def run(cfg: TrainConfig) -> list[MotionOutcome]:
     return outcomes
 
 
+def _load_training_data(cfg: TrainConfig, motion: str) -> LabelledData:
+    """``cfg.data``'s ``motion`` (:func:`captrain.data.load_motion`); a generation not yet
+    finished is refused with the way to train on its finished shards meanwhile."""
+    try:
+        return load_motion(Path(cfg.data), motion, finished_only=cfg.allow_incomplete_data)
+    except InvalidDatasetError as e:
+        if any("incomplete: generation not finished" in p for p in e.problems):
+            hint = (
+                "data: to train on the shards this generation has finished meanwhile, set "
+                "allow_incomplete_data=true (each finished shard is still validated)"
+            )
+            raise InvalidDatasetError(e.root, e.problems, hint) from e
+        raise
+
+
 def _log_datasets(cfg: TrainConfig, data: LabelledData, test: LabelledData) -> None:
     """The training and test folders as the run's dataset inputs (contexts ``training`` and
     ``testing``): the datasets the generation runs logged, so lineage links the runs."""
@@ -200,8 +215,11 @@ def _train_motion(
             "rows_dropped_null": data.dropped_null,
             "test_rows": len(test),
             "test_rows_dropped_null": test.dropped_null,
+            "dataset_shards_used": data.shards_used,
+            "dataset_shards_planned": data.shards_planned,
         }
     )
+    mlflow.set_tag("dataset_complete", str(data.complete).lower())
     result = train(settings, data, test, on_epoch=_epoch_logger(settings.ensemble, data.motion))
     mlflow.log_metrics(
         result.test.as_metrics()
