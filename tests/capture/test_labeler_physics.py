@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
+from palm_problems import KNOWN_LABELS, opposite_palm_on_a_wall
 
 import capgen.capture.labeler as labeler_module
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings, capture_schedule
@@ -308,35 +309,6 @@ def test_a_push_toward_a_wall_is_captured_with_a_palm_on_it_and_not_without(
     assert palm_force[:, 1].min() < -50.0  # the wall pushes the robot back along -y
 
 
-def _opposite_palm_on_a_wall(
-    labeler: CaptureLabeler, push_y_mps: float, wall_m: float, elevation_deg: float
-) -> CaptureProblem:
-    """Left-stance opposite-side palm problem: a wall ``wall_m`` beside the right shoulder
-    (normal +y), the right palm where the ray of ``elevation_deg`` meets it, pushed along y
-    at ``push_y_mps`` (negative: toward the wall, away from the standing foot)."""
-    robot = labeler.robot
-    foot, com = np.array(FOOT), np.array(COM)
-    shoulder = arm_model(robot, "right_palm").shoulder_in_world(foot, com)
-    wall = square_surface(
-        shoulder + np.array([0.0, -wall_m, 0.0]), [0.0, 1.0, 0.0], half_size_m=1.5, tag="palm"
-    )
-    fan = PalmFan(elevation_deg=(elevation_deg,), azimuth_deg=(90.0,))
-    poses = palm_capture_rays(
-        foot, shoulder, "right", [wall], reach_m=0.85, fan=fan, min_surface_tilt_deg=0.0
-    )
-    assert len(poses) == 1
-    return CaptureProblem.from_dict(
-        {
-            "motion": "one_step_palm_opposite",
-            "stance_foot": "left",
-            "stance_foot_pose": FOOT,
-            "com_position": COM,
-            "linear_momentum": [0.0, push_y_mps * robot.mass, 0.0],
-            "capture_pose": [float(x) for x in poses[0]],
-        }
-    )
-
-
 def test_the_free_arm_stops_a_push_away_from_the_standing_foot_on_a_wall_beside_it(
     labeler: CaptureLabeler,
 ) -> None:
@@ -344,18 +316,21 @@ def test_the_free_arm_stops_a_push_away_from_the_standing_foot_on_a_wall_beside_
     topples the robot, and putting the right palm on a wall 0.25 m beside the right shoulder
     stops it at the first touch-down; the mirror image gets the same label. Standing still
     with that palm contact is capturable, and the same contact cannot stop a 0.6 m/s push the
-    other way, away from the wall (found by a sweep of pushes, walls and palm heights)."""
-    toward = _opposite_palm_on_a_wall(labeler, -0.3, 0.25, -70.0)
+    other way, away from the wall (found by a sweep of pushes, walls and palm heights;
+    tests/palm_problems.py, also the shipped model's known answers)."""
+    robot = labeler.robot
+    toward = opposite_palm_on_a_wall(robot, -0.3, 0.25, -70.0)
     zero = labeler.label({**toward.to_dict(), "motion": "zero_step", "capture_pose": None})
     palm = labeler.label(toward)
     assert zero.captured is False and zero.reason == "dynamics_infeasible"
     assert palm.captured is True and palm.touchdown_s == pytest.approx(0.2), palm.attempts
     mirrored = labeler.label(toward.mirrored())
     assert (mirrored.captured, mirrored.touchdown_s) == (palm.captured, palm.touchdown_s)
-
-    assert labeler.label(_opposite_palm_on_a_wall(labeler, 0.0, 0.25, -65.0)).captured is True
-    away = labeler.label(_opposite_palm_on_a_wall(labeler, 0.6, 0.25, -65.0))
-    assert away.captured is False and away.reason == "dynamics_infeasible"
+    for push, wall, elevation, captured in KNOWN_LABELS:
+        result = labeler.label(opposite_palm_on_a_wall(robot, push, wall, elevation))
+        assert result.captured is captured, (push, result.attempts)
+    away = labeler.label(opposite_palm_on_a_wall(robot, 0.6, 0.25, -65.0))
+    assert away.reason == "dynamics_infeasible"
 
 
 def test_the_pushed_velocity_is_given_and_the_motion_slows_it_within_the_limits(
