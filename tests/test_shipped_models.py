@@ -16,9 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from palm_problems import KNOWN_LABELS, opposite_palm_on_a_wall
 
 from capgen.capture.problem import CaptureProblem
 from capgen.features import problem_features
+from capgen.robot import load_robot, load_robot_config
 from captrain.inference import CapturabilityModel
 from captrain.shipped import read_shipped
 
@@ -129,3 +131,21 @@ def test_shipped_foot_model_steps_along_a_push_not_against_it() -> None:
     assert p[0] > 0.9 and p[1] < 0.1
     pm = model.predict_proba(problem_features([along, along.mirrored()]))
     assert np.isclose(pm[0], pm[1], atol=1e-9)
+
+
+@pytest.mark.skipif(
+    not (MODELS / "one_step_palm_opposite" / "MLmodel").is_file(), reason="not shipped"
+)
+def test_shipped_opposite_palm_model_gives_the_labelers_known_answers() -> None:
+    """The labeler's known answers for the opposite-side palm (tests/palm_problems.py: a push
+    toward a wall beside the free arm is stopped by the palm, standing still with it is
+    capturable, a push away from the wall is not), at the classifier's threshold; the mirror
+    image of each gets the same probability."""
+    robot = load_robot(load_robot_config("talos"))
+    model = CapturabilityModel.load(str(MODELS / "one_step_palm_opposite"))
+    problems = [opposite_palm_on_a_wall(robot, *case[:3]) for case in KNOWN_LABELS]
+    p = model.predict_proba(problem_features(problems))
+    threshold = float(read_shipped(MODELS / "one_step_palm_opposite").params["threshold"])
+    assert [bool(q >= threshold) for q in p] == [case[3] for case in KNOWN_LABELS], p
+    pm = model.predict_proba(problem_features([q.mirrored() for q in problems]))
+    assert np.allclose(p, pm, atol=1e-9)
