@@ -1,8 +1,9 @@
-"""Opposite-side palm problems with known labels, shared by the labeler's physics tests and
-the shipped model's (tests/capture/test_labeler_physics.py labels them with the labeler).
+"""Palm problems, and opposite-side ones with known labels, shared by the labeler's physics
+tests and the shipped model's (tests/capture/test_labeler_physics.py labels them with the
+labeler).
 
-Standing on the left foot (sole at ``FOOT``, CoM ``COM`` above it), a wall beside the right
-shoulder, the right palm where one ray of the capture-pose fan meets it.
+Standing on the left foot (sole at ``FOOT``, CoM ``COM`` above it), a wall beside one
+shoulder, that palm where one ray of the capture-pose fan meets it.
 """
 
 from __future__ import annotations
@@ -17,26 +18,33 @@ FOOT = [0.0, 0.085, 0.0, 0.0, 0.0, 0.0]  # left sole [m, rad]
 COM = [0.0, 0.085, 0.86]  # [m]
 
 
-def opposite_palm_on_a_wall(
-    robot: RobotModel, push_y_mps: float, wall_m: float, elevation_deg: float
+def palm_on_a_wall(
+    robot: RobotModel, arm: str, push_y_mps: float, wall_m: float, elevation_deg: float
 ) -> CaptureProblem:
-    """Left-stance opposite-side palm problem: a wall ``wall_m`` beside the right shoulder
-    (normal +y), the right palm where the ray of ``elevation_deg`` meets it, pushed along y
-    at ``push_y_mps`` (negative: toward the wall, away from the standing foot)."""
+    """Left-stance palm problem: a wall ``wall_m`` beside the shoulder of ``arm`` (``left``:
+    the same-side palm, the wall at +y with normal -y; ``right``: the opposite side, at -y
+    with normal +y), the palm where the ray of ``elevation_deg`` meets it, pushed along world
+    y at ``push_y_mps`` (toward the wall: positive for ``left``, negative for ``right``)."""
+    if arm not in ("left", "right"):
+        raise ValueError(f"arm: {arm!r}, expected 'left' or 'right'")
+    side = 1.0 if arm == "left" else -1.0
     foot, com = np.array(FOOT), np.array(COM)
-    shoulder = arm_model(robot, "right_palm").shoulder_in_world(foot, com)
+    shoulder = arm_model(robot, f"{arm}_palm").shoulder_in_world(foot, com)
     wall = square_surface(
-        shoulder + np.array([0.0, -wall_m, 0.0]), [0.0, 1.0, 0.0], half_size_m=1.5, tag="palm"
+        shoulder + np.array([0.0, side * wall_m, 0.0]),
+        [0.0, -side, 0.0],
+        half_size_m=1.5,
+        tag="palm",
     )
     fan = PalmFan(elevation_deg=(elevation_deg,), azimuth_deg=(90.0,))
     poses = palm_capture_rays(
-        foot, shoulder, "right", [wall], reach_m=0.85, fan=fan, min_surface_tilt_deg=0.0
+        foot, shoulder, arm, [wall], reach_m=0.85, fan=fan, min_surface_tilt_deg=0.0
     )
     if len(poses) != 1:
         raise ValueError(f"the ray at {elevation_deg} deg meets the wall {len(poses)} times")
     return CaptureProblem.from_dict(
         {
-            "motion": "one_step_palm_opposite",
+            "motion": "one_step_palm_same" if arm == "left" else "one_step_palm_opposite",
             "stance_foot": "left",
             "stance_foot_pose": FOOT,
             "com_position": COM,
@@ -44,6 +52,13 @@ def opposite_palm_on_a_wall(
             "capture_pose": [float(x) for x in poses[0]],
         }
     )
+
+
+def opposite_palm_on_a_wall(
+    robot: RobotModel, push_y_mps: float, wall_m: float, elevation_deg: float
+) -> CaptureProblem:
+    """:func:`palm_on_a_wall` with the right arm: the opposite-side palm problem."""
+    return palm_on_a_wall(robot, "right", push_y_mps, wall_m, elevation_deg)
 
 
 #: (push along y [m/s], wall distance [m], palm ray elevation [deg], the labeler's label):

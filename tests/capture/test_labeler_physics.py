@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
-from palm_problems import KNOWN_LABELS, opposite_palm_on_a_wall
+from palm_problems import KNOWN_LABELS, opposite_palm_on_a_wall, palm_on_a_wall
 
 import capgen.capture.labeler as labeler_module
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings, capture_schedule
@@ -17,7 +17,6 @@ from capgen.capture.problem import CaptureProblem
 from capgen.kinodynamics import CentroidalSettings, CentroidalState, QPWorkspace, solve_centroidal
 from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.kinodynamics.whole_body import KinematicsSettings
-from capgen.projection import PalmFan, arm_model, palm_capture_rays, square_surface
 from capgen.robot import RobotModel, load_robot, load_robot_config
 
 FOOT = [0.0, 0.085, 0.0, 0.0, 0.0, 0.0]
@@ -202,26 +201,9 @@ def _palm_on_a_wall_beside(
     labeler: CaptureLabeler, push_mps: float, wall_m: float, elevation_deg: float
 ) -> dict:
     """Left-stance palm problem: a wall ``wall_m`` beside the left shoulder (normal -y), the
-    palm where the ray of ``elevation_deg`` (lateral, from the shoulder) meets it."""
-    robot = labeler.robot
-    foot, com = np.array(FOOT), np.array(COM)
-    shoulder = arm_model(robot, "left_palm").shoulder_in_world(foot, com)
-    wall = square_surface(
-        shoulder + np.array([0.0, wall_m, 0.0]), [0.0, -1.0, 0.0], half_size_m=1.5, tag="palm"
-    )
-    fan = PalmFan(elevation_deg=(elevation_deg,), azimuth_deg=(90.0,))
-    poses = palm_capture_rays(
-        foot, shoulder, "left", [wall], reach_m=0.85, fan=fan, min_surface_tilt_deg=0.0
-    )
-    assert len(poses) == 1
-    return {
-        "motion": "one_step_palm_same",
-        "stance_foot": "left",
-        "stance_foot_pose": FOOT,
-        "com_position": COM,
-        "linear_momentum": [0.0, push_mps * robot.mass, 0.0],
-        "capture_pose": [float(x) for x in poses[0]],
-    }
+    palm where the ray of ``elevation_deg`` (lateral, from the shoulder) meets it, pushed
+    toward it (+y) at ``push_mps`` (tests/palm_problems.py)."""
+    return palm_on_a_wall(labeler.robot, "left", push_mps, wall_m, elevation_deg).to_dict()
 
 
 @pytest.mark.parametrize(
