@@ -60,6 +60,11 @@ class ShardError(CapgenError):
     """A shard or manifest cannot be built or read as asked."""
 
 
+#: How a :class:`Problem` reason for a manifest of an unfinished generation begins (a caller
+#: that can use finished shards, e.g. ``cap-train allow_incomplete_data``, tells it apart).
+INCOMPLETE_REASON = "incomplete: generation not finished"
+
+
 @dataclass(frozen=True)
 class Problem:
     """One thing wrong with a dataset: the file and what is wrong with it.
@@ -405,7 +410,7 @@ def validate_motion_dir(motion_dir: Path, *, finished_only: bool = False) -> lis
         problems.append(
             Problem(
                 motion_dir / MANIFEST_NAME,
-                f"incomplete: generation not finished ({totals.get('shards_done', '?')} of "
+                f"{INCOMPLETE_REASON} ({totals.get('shards_done', '?')} of "
                 f"{len(manifest['shards'])} shards, {totals.get('rows', '?')} of "
                 f"{manifest.get('samples', '?')} samples done){failures}; rerun the same "
                 "cap-generate command to finish it",
@@ -532,6 +537,7 @@ def _duplicates(folders: Iterable[Path]) -> list[Problem]:
 
 
 __all__ = [
+    "INCOMPLETE_REASON",
     "MANIFEST_NAME",
     "SHARD_SCHEMA_VERSION",
     "Problem",

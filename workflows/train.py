@@ -37,6 +37,7 @@ from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
 
 from capgen.capture.problem import MOTIONS
+from capgen.shards import INCOMPLETE_REASON
 from captrain.data import LabelledData, load_motion, motion_dir_of
 from captrain.errors import CaptrainError, InvalidDatasetError
 from captrain.inference import CapturabilityModel
@@ -186,7 +187,7 @@ def _load_training_data(cfg: TrainConfig, motion: str) -> LabelledData:
     try:
         return load_motion(Path(cfg.data), motion, finished_only=cfg.allow_incomplete_data)
     except InvalidDatasetError as e:
-        if any("incomplete: generation not finished" in p for p in e.problems):
+        if any(INCOMPLETE_REASON in p for p in e.problems):
             hint = (
                 "data: to train on the shards this generation has finished meanwhile, set "
                 "allow_incomplete_data=true (each finished shard is still validated)"

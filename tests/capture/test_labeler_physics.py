@@ -300,19 +300,18 @@ def test_the_free_arm_stops_a_push_away_from_the_standing_foot_on_a_wall_beside_
     with that palm contact is capturable, and the same contact cannot stop a 0.6 m/s push the
     other way, away from the wall (found by a sweep of pushes, walls and palm heights;
     tests/palm_problems.py, also the shipped model's known answers)."""
-    robot = labeler.robot
-    toward = opposite_palm_on_a_wall(robot, -0.3, 0.25, -70.0)
+    problems = [opposite_palm_on_a_wall(labeler.robot, *case[:3]) for case in KNOWN_LABELS]
+    results = [labeler.label(problem) for problem in problems]
+    for case, result in zip(KNOWN_LABELS, results, strict=True):
+        assert result.captured is case[3], (case, result.attempts)
+    (toward, palm), (away, away_result) = (problems[0], results[0]), (problems[2], results[2])
+    assert toward.linear_momentum[1] < 0 < away.linear_momentum[1]  # the cases in order
     zero = labeler.label({**toward.to_dict(), "motion": "zero_step", "capture_pose": None})
-    palm = labeler.label(toward)
     assert zero.captured is False and zero.reason == "dynamics_infeasible"
-    assert palm.captured is True and palm.touchdown_s == pytest.approx(0.2), palm.attempts
+    assert palm.touchdown_s == pytest.approx(0.2), palm.attempts
     mirrored = labeler.label(toward.mirrored())
     assert (mirrored.captured, mirrored.touchdown_s) == (palm.captured, palm.touchdown_s)
-    for push, wall, elevation, captured in KNOWN_LABELS:
-        result = labeler.label(opposite_palm_on_a_wall(robot, push, wall, elevation))
-        assert result.captured is captured, (push, result.attempts)
-    away = labeler.label(opposite_palm_on_a_wall(robot, 0.6, 0.25, -65.0))
-    assert away.reason == "dynamics_infeasible"
+    assert away_result.reason == "dynamics_infeasible"
 
 
 def test_the_pushed_velocity_is_given_and_the_motion_slows_it_within_the_limits(
