@@ -1,4 +1,4 @@
-# Parameters of MLflow run 70cf86271aab4783b1e79b933cd6e157, nested at the dots and typed
+# Parameters of MLflow run d49fcdf8a8554ee1b3d1147f5d3c049e, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 allow_incomplete_data: true
