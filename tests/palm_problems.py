@@ -61,11 +61,24 @@ def opposite_palm_on_a_wall(
     return palm_on_a_wall(robot, "right", push_y_mps, wall_m, elevation_deg)
 
 
-#: (push along y [m/s], wall distance [m], palm ray elevation [deg], the labeler's label):
-#: toward the wall, stopped by the palm at 0.2 s (zero-step cannot); standing still with the
-#: contact; away from the wall, which the contact cannot stop.
-KNOWN_LABELS: tuple[tuple[float, float, float, bool], ...] = (
+#: A palm problem with its label: (push along y [m/s], wall distance [m], palm ray
+#: elevation [deg], the labeler's label).
+KnownLabel = tuple[float, float, float, bool]
+
+#: Opposite-side palm (:func:`opposite_palm_on_a_wall`): toward the wall, stopped by the palm
+#: at 0.2 s (zero-step cannot); standing still with the contact; away from the wall, which
+#: the contact cannot stop.
+OPPOSITE_SIDE_KNOWN_LABELS: tuple[KnownLabel, ...] = (
     (-0.3, 0.25, -70.0, True),
     (0.0, 0.25, -65.0, True),
     (0.6, 0.25, -65.0, False),
+)
+
+#: Same-side palm (:func:`palm_on_a_wall` with the left arm): toward the wall, stopped by the
+#: palm at 0.2 s (zero-step cannot); standing still with the contact (at 0.4 s); away from
+#: the wall, toward the unsupported side, which the contact cannot stop.
+SAME_SIDE_KNOWN_LABELS: tuple[KnownLabel, ...] = (
+    (0.3, 0.25, -70.0, True),
+    (0.0, 0.25, -65.0, True),
+    (-0.6, 0.25, -65.0, False),
 )

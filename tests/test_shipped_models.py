@@ -16,7 +16,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from palm_problems import KNOWN_LABELS, opposite_palm_on_a_wall
+from palm_problems import (
+    OPPOSITE_SIDE_KNOWN_LABELS,
+    SAME_SIDE_KNOWN_LABELS,
+    KnownLabel,
+    palm_on_a_wall,
+)
 
 from capgen.capture.problem import CaptureProblem
 from capgen.features import problem_features
@@ -133,19 +138,27 @@ def test_shipped_foot_model_steps_along_a_push_not_against_it() -> None:
     assert np.isclose(pm[0], pm[1], atol=1e-9)
 
 
-@pytest.mark.skipif(
-    not (MODELS / "one_step_palm_opposite" / "MLmodel").is_file(), reason="not shipped"
-)
-def test_shipped_opposite_palm_model_gives_the_labelers_known_answers() -> None:
-    """The labeler's known answers for the opposite-side palm (tests/palm_problems.py: a push
-    toward a wall beside the free arm is stopped by the palm, standing still with it is
-    capturable, a push away from the wall is not), at the classifier's threshold; the mirror
-    image of each gets the same probability."""
+_PALMS = [
+    ("one_step_palm_same", "left", SAME_SIDE_KNOWN_LABELS),
+    ("one_step_palm_opposite", "right", OPPOSITE_SIDE_KNOWN_LABELS),
+]
+
+
+@pytest.mark.parametrize(("motion", "arm", "cases"), _PALMS, ids=[m for m, _, _ in _PALMS])
+def test_shipped_palm_model_gives_the_labelers_known_answers(
+    motion: str, arm: str, cases: tuple[KnownLabel, ...]
+) -> None:
+    """The labeler's known answers for each palm (tests/palm_problems.py: a push toward a
+    wall beside the palm's arm is stopped by the palm, standing still with it is capturable,
+    a push away from the wall is not), at the classifier's threshold; the mirror image of
+    each gets the same probability."""
+    if not (MODELS / motion / "MLmodel").is_file():
+        pytest.skip(f"{motion} not shipped")
     robot = load_robot(load_robot_config("talos"))
-    model = CapturabilityModel.load(str(MODELS / "one_step_palm_opposite"))
-    problems = [opposite_palm_on_a_wall(robot, *case[:3]) for case in KNOWN_LABELS]
+    model = CapturabilityModel.load(str(MODELS / motion))
+    problems = [palm_on_a_wall(robot, arm, *case[:3]) for case in cases]
     p = model.predict_proba(problem_features(problems))
-    threshold = float(read_shipped(MODELS / "one_step_palm_opposite").params["threshold"])
-    assert [bool(q >= threshold) for q in p] == [case[3] for case in KNOWN_LABELS], p
+    threshold = float(read_shipped(MODELS / motion).params["threshold"])
+    assert [bool(q >= threshold) for q in p] == [case[3] for case in cases], p
     pm = model.predict_proba(problem_features([q.mirrored() for q in problems]))
     assert np.allclose(p, pm, atol=1e-9)

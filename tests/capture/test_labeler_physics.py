@@ -9,7 +9,12 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
-from palm_problems import KNOWN_LABELS, opposite_palm_on_a_wall, palm_on_a_wall
+from palm_problems import (
+    OPPOSITE_SIDE_KNOWN_LABELS,
+    SAME_SIDE_KNOWN_LABELS,
+    opposite_palm_on_a_wall,
+    palm_on_a_wall,
+)
 
 import capgen.capture.labeler as labeler_module
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings, capture_schedule
@@ -291,6 +296,23 @@ def test_a_push_toward_a_wall_is_captured_with_a_palm_on_it_and_not_without(
     assert palm_force[:, 1].min() < -50.0  # the wall pushes the robot back along -y
 
 
+def test_the_same_side_palm_known_answers_hold_for_the_problem_and_its_mirror_image(
+    labeler: CaptureLabeler,
+) -> None:
+    """The same-side palm's known answers (tests/palm_problems.py, also the shipped model's):
+    a push toward the wall stopped by the palm, standing still with it, and a push away from
+    the wall, toward the unsupported side, that the contact cannot stop; each mirror image
+    (standing on the right foot, the right palm on a wall at -y) gets the same label."""
+    problems = [palm_on_a_wall(labeler.robot, "left", *case[:3]) for case in SAME_SIDE_KNOWN_LABELS]
+    results = [labeler.label(problem) for problem in problems]
+    for case, problem, result in zip(SAME_SIDE_KNOWN_LABELS, problems, results, strict=True):
+        assert result.captured is case[3], (case, result.attempts)
+        mirrored = labeler.label(problem.mirrored())
+        assert (mirrored.captured, mirrored.touchdown_s) == (result.captured, result.touchdown_s)
+    assert results[0].touchdown_s == pytest.approx(0.2), results[0].attempts
+    assert results[2].reason == "dynamics_infeasible"
+
+
 def test_the_free_arm_stops_a_push_away_from_the_standing_foot_on_a_wall_beside_it(
     labeler: CaptureLabeler,
 ) -> None:
@@ -300,9 +322,11 @@ def test_the_free_arm_stops_a_push_away_from_the_standing_foot_on_a_wall_beside_
     with that palm contact is capturable, and the same contact cannot stop a 0.6 m/s push the
     other way, away from the wall (found by a sweep of pushes, walls and palm heights;
     tests/palm_problems.py, also the shipped model's known answers)."""
-    problems = [opposite_palm_on_a_wall(labeler.robot, *case[:3]) for case in KNOWN_LABELS]
+    problems = [
+        opposite_palm_on_a_wall(labeler.robot, *case[:3]) for case in OPPOSITE_SIDE_KNOWN_LABELS
+    ]
     results = [labeler.label(problem) for problem in problems]
-    for case, result in zip(KNOWN_LABELS, results, strict=True):
+    for case, result in zip(OPPOSITE_SIDE_KNOWN_LABELS, results, strict=True):
         assert result.captured is case[3], (case, result.attempts)
     (toward, palm), (away, away_result) = (problems[0], results[0]), (problems[2], results[2])
     assert toward.linear_momentum[1] < 0 < away.linear_momentum[1]  # the cases in order
