@@ -1,0 +1,12 @@
+channels:
+- conda-forge
+dependencies:
+- python=3.11.7
+- pip<=26.3.1
+- pip:
+  - mlflow==3.18.0
+  - torch==2.13.0+cpu
+  - numpy==2.4.6
+  - pandas==3.1.2
+  - capture-planner==0.1.0
+name: mlflow-env
