@@ -60,9 +60,10 @@ py="$code/.venv/bin/python"
 # same-side palm torque_limit rows into captures that pass every check.
 budget=(max_iterations=20 torque_slack=10 consensus_slack=5)
 tracking="sqlite:///$root/mlflow.db"
-# Each motion's test set before its training set. The palms first: they are the only motions
-# without a shipped model (the one-step foot's and zero-step's are in models/), and their
-# training sets are the longest (10-14 h each on two cores from scratch). Then the one-step
+# Each motion's test set before its training set. The palms first: their shipped models are
+# trained on the fewest rows (models/README.md; the one-step foot's and zero-step's on whole
+# earlier-labeler sets), and their training sets are the longest (10-14 h each on two cores
+# from scratch). Then the one-step
 # foot (about 6 h from scratch) and zero-step (about 1.5 h). A machine that comes back without
 # the data folder (it has happened four times, the last on 2026-12-20) costs least in this
 # order.
