@@ -63,10 +63,9 @@ tracking="sqlite:///$root/mlflow.db"
 # Each motion's test set before its training set. The palms first: their shipped models are
 # trained on the fewest rows (models/README.md; the one-step foot's and zero-step's on whole
 # earlier-labeler sets), and their training sets are the longest (10-14 h each on two cores
-# from scratch). Then the one-step
-# foot (about 6 h from scratch) and zero-step (about 1.5 h). A machine that comes back without
-# the data folder (it has happened four times, the last on 2026-12-20) costs least in this
-# order.
+# from scratch). Then the one-step foot (about 6 h from scratch) and zero-step (about 1.5 h).
+# A machine that comes back without the data folder (it has happened five times, the last on
+# 2026-12-23) costs least in this order.
 steps=(
   "test one_step_palm_same 1000 5000"
   "test one_step_palm_opposite 1000 5000"
