@@ -1,4 +1,4 @@
-# Parameters of MLflow run 6580e2cbed904370ae233b219959fff2, nested at the dots and typed
+# Parameters of MLflow run cccc7c1104e6483ebff29d4e7eb219d3, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 allow_incomplete_data: true
