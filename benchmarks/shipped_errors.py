@@ -1,0 +1,109 @@
+"""Test errors of a shipped (or any saved) capturability model, by the labeler's reason.
+
+Scores a model folder (``models/<motion>``, or any folder :class:`CapturabilityModel` loads)
+on a complete, validated test set at the model's own threshold and counts its wrong
+predictions per stored ``reason`` (``captured``, ``dynamics_infeasible``, ``no_consensus``,
+...). It says where a model's errors are (missed captures, or the labeler's near-miss
+pockets) without training anything: ``benchmarks/learning_curve.py`` gives the same
+breakdown for the models it trains, with the same counting (its ``errors_by_reason``).
+With ``--json`` the last line of stdout is::
+
+    {"model", "motion", "version", "test", "threshold", "test_rows", "errors", "accuracy",
+     "errors_by_reason": {reason: [errors, samples]}, "date"}
+
+Run as ``.venv/bin/python benchmarks/shipped_errors.py --model models/one_step_palm_same
+--test /work/data/capture-v10/test --json``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
+import argparse  # noqa: E402
+import datetime  # noqa: E402
+import importlib.util  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+from types import ModuleType  # noqa: E402
+
+from captrain.data import load_motion  # noqa: E402
+from captrain.inference import CapturabilityModel  # noqa: E402
+from captrain.shipped import ShippedModelError, read_shipped  # noqa: E402
+
+
+def _sibling(name: str) -> ModuleType:
+    """The benchmark script ``name.py`` beside this one (benchmarks/ is not a package)."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_curve = _sibling("learning_curve")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--model", type=Path, required=True, help="model folder, e.g. models/zero_step"
+    )
+    parser.add_argument(
+        "--test", type=Path, required=True, help="test set root (capgen folder of the motion)"
+    )
+    parser.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="decision threshold (default: the shipped folder's params.json, else 0.5)",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
+    args = parser.parse_args(argv)
+    if not args.model.is_dir():
+        parser.error(f"--model: {args.model} is not a folder; pass e.g. models/zero_step")
+    model = CapturabilityModel.load(str(args.model))  # checks the feature schema
+    threshold = args.threshold
+    if threshold is None:
+        try:
+            threshold = read_shipped(args.model).threshold
+        except ShippedModelError:  # not a cap-ship folder
+            threshold = None
+        threshold = 0.5 if threshold is None else threshold
+    test = load_motion(args.test, model.motion)  # validated: the yardstick must be complete
+    reasons = _curve.reasons_by_id(args.test, model.motion)
+    predicted = model.predict_proba(test.features) >= threshold
+    by_reason = _curve.errors_by_reason(test, predicted, reasons)
+    errors = sum(wrong for wrong, _ in by_reason.values())
+    for reason, (wrong, n) in by_reason.items():
+        print(f"  {reason}: {wrong} of {n}", file=sys.stderr)
+    print(
+        f"{model.motion} ({args.model}): {errors} errors of {len(test)}, accuracy "
+        f"{1 - errors / len(test):.4f} at threshold {threshold:g}",
+        file=sys.stderr,
+    )
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "model": str(args.model),
+                    "motion": model.motion,
+                    "version": model.resolved.version,
+                    "test": str(args.test),
+                    "threshold": threshold,
+                    "test_rows": len(test),
+                    "errors": errors,
+                    "accuracy": 1 - errors / len(test),
+                    "errors_by_reason": by_reason,
+                    "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+                }
+            )
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
