@@ -24,27 +24,15 @@ for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402
-import importlib.util  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
-from types import ModuleType  # noqa: E402
+
+from learning_curve import errors_by_reason, reasons_by_id  # noqa: E402  (beside this script)
 
 from captrain.data import load_motion  # noqa: E402
 from captrain.inference import CapturabilityModel  # noqa: E402
 from captrain.shipped import ShippedModelError, read_shipped  # noqa: E402
-
-
-def _sibling(name: str) -> ModuleType:
-    """The benchmark script ``name.py`` beside this one (benchmarks/ is not a package)."""
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_curve = _sibling("learning_curve")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,9 +62,9 @@ def main(argv: list[str] | None = None) -> int:
             threshold = None
         threshold = 0.5 if threshold is None else threshold
     test = load_motion(args.test, model.motion)  # validated: the yardstick must be complete
-    reasons = _curve.reasons_by_id(args.test, model.motion)
+    reasons = reasons_by_id(args.test, model.motion)
     predicted = model.predict_proba(test.features) >= threshold
-    by_reason = _curve.errors_by_reason(test, predicted, reasons)
+    by_reason = errors_by_reason(test, predicted, reasons)
     errors = sum(wrong for wrong, _ in by_reason.values())
     for reason, (wrong, n) in by_reason.items():
         print(f"  {reason}: {wrong} of {n}", file=sys.stderr)
