@@ -233,3 +233,48 @@ def test_relabel_settings_overrides_are_typed_by_the_dataclass_defaults() -> Non
     ):
         with pytest.raises(ValueError, match=message):
             with_settings(base, [bad])
+
+
+def test_shipped_errors_counts_a_saved_models_wrong_predictions_by_reason(
+    tmp_path: Path,
+) -> None:
+    """The shipped zero-step model on a synthetic test set: the per-reason counts are the
+    model's own wrong predictions at its shipped threshold, counted here independently, and
+    a missing model folder is a usage error naming ``--model``."""
+    import pyarrow.dataset as pads
+
+    from captrain.data import load_motion
+    from captrain.inference import CapturabilityModel
+    from captrain.shipped import read_shipped
+
+    write_synthetic_dataset(tmp_path, samples=60, seed=7, shard_size=30, null_fraction=0.0)
+    shipped = BENCHMARKS.parent / "models" / "zero_step"
+    argv = [sys.executable, str(BENCHMARKS / "shipped_errors.py"), "--model", str(shipped)]
+    argv += ["--test", str(tmp_path), "--json"]
+    run = subprocess.run(argv, check=True, capture_output=True, text=True, timeout=600)
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+
+    threshold = read_shipped(shipped).threshold
+    threshold = 0.5 if threshold is None else threshold
+    test = load_motion(tmp_path, "zero_step")
+    predicted = CapturabilityModel.load(str(shipped)).predict_proba(test.features) >= threshold
+    table = pads.dataset(tmp_path / "zero_step", format="parquet").to_table()
+    reason_of = dict(
+        zip(table.column("sample_id").to_pylist(), table.column("reason").to_pylist(), strict=True)
+    )
+    expected: dict[str, list[int]] = {}
+    for sample_id, p, y in zip(test.sample_ids, predicted, test.labels, strict=True):
+        wrong_n = expected.setdefault(reason_of[str(sample_id)], [0, 0])
+        wrong_n[0] += int(bool(p) != bool(y))
+        wrong_n[1] += 1
+    assert report["errors_by_reason"] == expected
+    counts = [n for _, n in report["errors_by_reason"].values()]
+    assert counts == sorted(counts, reverse=True)  # most frequent reason first
+    assert report["test_rows"] == 60 == sum(n for _, n in expected.values())
+    assert report["errors"] == sum(w for w, _ in expected.values())
+    assert 0 < report["errors"] < 60  # synthetic labels: the physics model gets some wrong
+    assert report["accuracy"] == pytest.approx(1 - report["errors"] / 60)
+    assert report["threshold"] == threshold and report["motion"] == "zero_step"
+    missing = [*argv[:3], str(tmp_path / "nowhere"), *argv[4:]]
+    bad = subprocess.run(missing, capture_output=True, text=True, timeout=600)
+    assert bad.returncode != 0 and "--model" in bad.stderr and "not a folder" in bad.stderr
