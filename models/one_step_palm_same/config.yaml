@@ -1,4 +1,4 @@
-# Parameters of MLflow run cccc7c1104e6483ebff29d4e7eb219d3, nested at the dots and typed
+# Parameters of MLflow run b4ea84b27e8a40168b5d492057eb0a67, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 allow_incomplete_data: true
