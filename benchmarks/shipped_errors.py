@@ -6,10 +6,19 @@ predictions per stored ``reason`` (``captured``, ``dynamics_infeasible``, ``no_c
 ...). It says where a model's errors are (missed captures, or the labeler's near-miss
 pockets) without training anything: ``benchmarks/learning_curve.py`` gives the same
 breakdown for the models it trains, with the same counting (its ``errors_by_reason``).
+
+``--at-specificity S`` also scores the model at the threshold where its specificity on this
+test set reaches ``S`` (e.g. the 0.96 that the paper's precision and recall imply on a
+half-captured test set): where its ROC curve passes a published operating point. That
+threshold is read off the test set itself, so its figures are not held-out ones.
 With ``--json`` the last line of stdout is::
 
     {"model", "motion", "version", "test", "threshold", "test_rows", "errors", "accuracy",
-     "errors_by_reason": {reason: [errors, samples]}, "date"}
+     "errors_by_reason": {reason: [errors, samples]}, "metrics": {name: value},
+     "at_specificity": null | {"target", "threshold", "metrics"}, "date"}
+
+where ``metrics`` are :meth:`ClassificationReport.as_metrics` (precision, recall,
+specificity, balanced figures, with their 95 % intervals) at that threshold.
 
 Run as ``.venv/bin/python benchmarks/shipped_errors.py --model models/one_step_palm_same
 --test /work/data/capture-v10/test --json``.
@@ -28,11 +37,28 @@ import json  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import numpy as np  # noqa: E402
+import numpy.typing as npt  # noqa: E402
 from learning_curve import errors_by_reason, reasons_by_id  # noqa: E402  (beside this script)
 
 from captrain.data import load_motion  # noqa: E402
 from captrain.inference import CapturabilityModel  # noqa: E402
+from captrain.metrics import classification_report  # noqa: E402
 from captrain.shipped import ShippedModelError, read_shipped  # noqa: E402
+
+
+def threshold_at_specificity(
+    labels: npt.ArrayLike, probabilities: npt.ArrayLike, specificity: float
+) -> float:
+    """The lowest threshold at which at least ``specificity`` of the non-captures fall below
+    it (predicted not captured: ``p < threshold``): the float just above the k-th lowest
+    non-capture probability, ``k = ceil(specificity * non-captures)``."""
+    y = np.asarray(labels, dtype=bool)
+    negatives = np.sort(np.asarray(probabilities, dtype=float)[~y])
+    if negatives.size == 0:
+        raise ValueError("the test set has no non-captures: no specificity to reach")
+    k = int(np.ceil(specificity * negatives.size))
+    return 0.0 if k == 0 else float(np.nextafter(negatives[k - 1], np.inf))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,8 +75,16 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="decision threshold (default: the shipped folder's params.json, else 0.5)",
     )
+    parser.add_argument(
+        "--at-specificity",
+        type=float,
+        default=None,
+        help="also score at the threshold where the test specificity reaches this, in (0, 1)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = parser.parse_args(argv)
+    if args.at_specificity is not None and not 0.0 < args.at_specificity < 1.0:
+        parser.error(f"--at-specificity: {args.at_specificity} is not in (0, 1); pass e.g. 0.96")
     if not args.model.is_dir():
         parser.error(f"--model: {args.model} is not a folder; pass e.g. models/zero_step")
     model = CapturabilityModel.load(str(args.model))  # checks the feature schema
@@ -63,8 +97,26 @@ def main(argv: list[str] | None = None) -> int:
         threshold = 0.5 if threshold is None else threshold
     test = load_motion(args.test, model.motion)  # validated: the yardstick must be complete
     reasons = reasons_by_id(args.test, model.motion)
-    predicted = model.predict_proba(test.features) >= threshold
+    probabilities = model.predict_proba(test.features)
+    predicted = probabilities >= threshold
     by_reason = errors_by_reason(test, predicted, reasons)
+    report = classification_report(test.labels, probabilities, threshold)
+    at_specificity = None
+    if args.at_specificity is not None:
+        chosen = threshold_at_specificity(test.labels, probabilities, args.at_specificity)
+        there = classification_report(test.labels, probabilities, chosen)
+        at_specificity = {
+            "target": args.at_specificity,
+            "threshold": chosen,
+            "metrics": there.as_metrics(prefix=""),
+        }
+        print(
+            f"at specificity >= {args.at_specificity:g} (threshold {chosen:.4f}, read off this "
+            f"test set): recall {there.recall:.4f}, specificity {there.specificity:.4f}, "
+            f"balanced precision {there.balanced_precision:.4f}, balanced accuracy "
+            f"{there.balanced_accuracy:.4f}",
+            file=sys.stderr,
+        )
     errors = sum(wrong for wrong, _ in by_reason.values())
     for reason, (wrong, n) in by_reason.items():
         print(f"  {reason}: {wrong} of {n}", file=sys.stderr)
@@ -86,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
                     "errors": errors,
                     "accuracy": 1 - errors / len(test),
                     "errors_by_reason": by_reason,
+                    "metrics": report.as_metrics(prefix=""),
+                    "at_specificity": at_specificity,
                     "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
                 }
             )
