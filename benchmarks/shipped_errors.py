@@ -37,28 +37,12 @@ import json  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import numpy as np  # noqa: E402
-import numpy.typing as npt  # noqa: E402
 from learning_curve import errors_by_reason, reasons_by_id  # noqa: E402  (beside this script)
 
 from captrain.data import load_motion  # noqa: E402
 from captrain.inference import CapturabilityModel  # noqa: E402
-from captrain.metrics import classification_report  # noqa: E402
+from captrain.metrics import classification_report, threshold_at_specificity  # noqa: E402
 from captrain.shipped import ShippedModelError, read_shipped  # noqa: E402
-
-
-def threshold_at_specificity(
-    labels: npt.ArrayLike, probabilities: npt.ArrayLike, specificity: float
-) -> float:
-    """The lowest threshold at which at least ``specificity`` of the non-captures fall below
-    it (predicted not captured: ``p < threshold``): the float just above the k-th lowest
-    non-capture probability, ``k = ceil(specificity * non-captures)``."""
-    y = np.asarray(labels, dtype=bool)
-    negatives = np.sort(np.asarray(probabilities, dtype=float)[~y])
-    if negatives.size == 0:
-        raise ValueError("the test set has no non-captures: no specificity to reach")
-    k = int(np.ceil(specificity * negatives.size))
-    return 0.0 if k == 0 else float(np.nextafter(negatives[k - 1], np.inf))
 
 
 def main(argv: list[str] | None = None) -> int:

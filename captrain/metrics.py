@@ -237,3 +237,24 @@ def classification_report(
         brier=brier_score(y, p),
         ece=expected_calibration_error(y, p, bins),
     )
+
+
+def threshold_at_specificity(
+    labels: npt.ArrayLike, probabilities: npt.ArrayLike, specificity: float
+) -> float:
+    """The lowest threshold at which at least ``specificity`` of the non-captures fall below
+    it (predicted not captured: ``p < threshold``): the float just above the k-th lowest
+    non-capture probability, ``k = ceil(specificity * non-captures)``.
+
+    An operating point by specificity: on a validation split (:func:`captrain.train.train`'s
+    ``operating_specificity``) it is held out from the test set; on the test set itself
+    (``benchmarks/shipped_errors.py --at-specificity``) it only says where the test ROC curve
+    passes."""
+    if not 0.0 <= specificity <= 1.0:
+        raise ValueError(f"specificity: {specificity} is not in [0, 1]; e.g. 0.96")
+    y = np.asarray(labels, dtype=bool)
+    negatives = np.sort(np.asarray(probabilities, dtype=float)[~y])
+    if negatives.size == 0:
+        raise ValueError("the labels hold no non-captures: no specificity to reach")
+    k = int(np.ceil(specificity * negatives.size))
+    return 0.0 if k == 0 else float(np.nextafter(negatives[k - 1], np.inf))

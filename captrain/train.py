@@ -42,7 +42,11 @@ from capgen.kinodynamics.optimizer import REASONS, UNDECIDED
 from capgen.reuse import settings_differences, short_repr
 from captrain.data import LabelledData, split, subset_mask
 from captrain.errors import CaptrainError
-from captrain.metrics import ClassificationReport, classification_report
+from captrain.metrics import (
+    ClassificationReport,
+    classification_report,
+    threshold_at_specificity,
+)
 from captrain.model import CapturabilityClassifier, ClassifierSpec
 
 
@@ -63,6 +67,12 @@ class TrainSettings:
         ensemble: Member networks K (their mean probability is used).
         calibrate: Fit the temperature on the validation split.
         threshold: Probability at or above which a problem is predicted captured.
+        operating_specificity: ``S``: also score the test set at the threshold where the
+            *validation* split's specificity first reaches ``S``
+            (:func:`captrain.metrics.threshold_at_specificity`): an operating point chosen
+            without the test set, e.g. 0.96, the specificity the paper's palm figures imply
+            on a half-captured test set (docs/results.md). ``None``: no operating point.
+            It changes no prediction of the model (its output is the probability).
         seed: Root seed; member k uses ``seed + k``.
         touchdown_targets: For a one-step motion, also learn "captured with a touch-down at
             or before t" for the labeler's earlier touch-down times (see the module doc).
@@ -87,6 +97,7 @@ class TrainSettings:
     ensemble: int = 1
     calibrate: bool = True
     threshold: float = 0.5
+    operating_specificity: float | None = None
     seed: int = 0
     touchdown_targets: bool = True
     reason_targets: bool = True
@@ -111,6 +122,11 @@ class TrainSettings:
         if not 0.0 < self.threshold < 1.0:
             raise ValueError(
                 f"threshold: {self.threshold} is not a probability in (0, 1); e.g. threshold=0.5"
+            )
+        if self.operating_specificity is not None and not 0.0 < self.operating_specificity < 1.0:
+            raise ValueError(
+                f"operating_specificity: {self.operating_specificity} is not in (0, 1); e.g. "
+                "operating_specificity=0.96, or null for no operating point"
             )
         if not 0.0 < self.train_fraction <= 1.0:
             raise ValueError(
@@ -193,6 +209,8 @@ class TrainResult:
         n_train, n_val: Rows of the splits.
         test: Metrics on the test set.
         test_labels, test_probabilities: What the metrics were computed from (for plots).
+        operating_point: With ``operating_specificity``: the threshold chosen on the
+            validation split, and the metrics there on the validation and test sets.
     """
 
     classifier: CapturabilityClassifier
@@ -204,6 +222,56 @@ class TrainResult:
     test: ClassificationReport
     test_labels: npt.NDArray[np.bool_] = field(repr=False)
     test_probabilities: npt.NDArray[np.float64] = field(repr=False)
+    operating_point: OperatingPoint | None = None
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """A decision threshold chosen on the validation split, and what it gives.
+
+    Attributes:
+        target_specificity: The validation specificity asked for.
+        threshold: The lowest threshold reaching it on the validation split.
+        validation: Metrics of the validation split at ``threshold`` (calibrated model).
+        test: Metrics of the test set at ``threshold``: held out, since the test set chose
+            nothing.
+    """
+
+    target_specificity: float
+    threshold: float
+    validation: ClassificationReport
+    test: ClassificationReport
+
+    def as_metrics(self) -> dict[str, float]:
+        """MLflow metrics under ``operating_point.``: the target, the threshold and both
+        reports (``operating_point.val_recall``, ``operating_point.test_accuracy``, ...)."""
+        prefix = "operating_point."
+        return (
+            {
+                f"{prefix}target_specificity": self.target_specificity,
+                f"{prefix}threshold": self.threshold,
+            }
+            | self.validation.as_metrics(f"{prefix}val_")
+            | self.test.as_metrics(f"{prefix}test_")
+        )
+
+
+def operating_point(
+    target_specificity: float,
+    val_labels: npt.ArrayLike,
+    val_probabilities: npt.ArrayLike,
+    test_labels: npt.ArrayLike,
+    test_probabilities: npt.ArrayLike,
+) -> OperatingPoint:
+    """The threshold where the validation specificity reaches ``target_specificity``, and
+    the validation and test metrics there."""
+    threshold = threshold_at_specificity(val_labels, val_probabilities, target_specificity)
+    return OperatingPoint(
+        target_specificity,
+        threshold,
+        classification_report(val_labels, val_probabilities, threshold),
+        classification_report(test_labels, test_probabilities, threshold),
+    )
 
 
 EpochCallback = Callable[[EpochLog], None]
@@ -286,6 +354,15 @@ def train(
     temperature = _calibrate(classifier, val_split) if settings.calibrate else 1.0
     classifier.temperature.fill_(temperature)
     probabilities = classifier.predict_proba(test_data.features)
+    chosen = None
+    if settings.operating_specificity is not None:
+        chosen = operating_point(
+            settings.operating_specificity,
+            val_split.labels,
+            classifier.predict_proba(val_split.features),
+            test_data.labels,
+            probabilities,
+        )
     return TrainResult(
         classifier=classifier,
         history=history,
@@ -296,6 +373,7 @@ def train(
         test=classification_report(test_data.labels, probabilities, settings.threshold),
         test_labels=test_data.labels,
         test_probabilities=probabilities,
+        operating_point=chosen,
     )
 
 

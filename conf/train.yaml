@@ -23,6 +23,8 @@ train_fraction: 1.0       # [-] share of the dataset used at all (nested subsets
 ensemble: 1               # [-] K networks, mean probability
 calibrate: true           # temperature scaling on the validation split
 threshold: 0.5            # [-] predicted captured when probability >= threshold
+operating_specificity: null  # [-] also log test metrics (operating_point.*) at the threshold
+                          # where the validation specificity reaches this, e.g. 0.96
 seed: 0                   # [-] member k uses seed + k
 touchdown_targets: true   # one-step: also learn "captured with touch-down <= 0.2 s / 0.4 s"
                           # (auxiliary outputs; the capture output alone is used)

@@ -293,23 +293,3 @@ def test_shipped_errors_counts_a_saved_models_wrong_predictions_by_reason(
     missing = [*argv[:3], str(tmp_path / "nowhere"), *argv[4:]]
     bad = subprocess.run(missing, capture_output=True, text=True, timeout=600)
     assert bad.returncode != 0 and "--model" in bad.stderr and "not a folder" in bad.stderr
-
-
-def test_threshold_at_specificity_is_the_lowest_that_reaches_it(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """Known answers: four non-captures at 0.1-0.4 and one capture; ties move the threshold
-    past the whole tie; a test set without non-captures is refused."""
-    monkeypatch.syspath_prepend(str(BENCHMARKS))  # it imports learning_curve from beside it
-    at = _module("shipped_errors").threshold_at_specificity
-    labels = [False, False, False, False, True]
-    probabilities = [0.1, 0.2, 0.3, 0.4, 0.9]
-    threshold = at(labels, probabilities, 0.75)
-    assert 0.3 < threshold <= np.nextafter(0.3, 1.0)  # 3 of 4 below it
-    assert at(labels, probabilities, 0.7) == threshold  # ceil(0.7 * 4) = 3 as well
-    assert 0.4 < at(labels, probabilities, 0.99) < 0.9
-    assert at(labels, probabilities, 0.0) == 0.0
-    tied = at([False] * 4, [0.2, 0.2, 0.2, 0.4], 0.5)
-    assert 0.2 < tied < 0.4  # all three 0.2s fall below: specificity 0.75, the least >= 0.5
-    with pytest.raises(ValueError, match="no non-captures"):
-        at([True, True], [0.3, 0.6], 0.9)

@@ -49,6 +49,7 @@ from captrain.metrics import (
     classification_report,
     expected_calibration_error,
     roc_auc,
+    threshold_at_specificity,
     wilson_interval,
 )
 from captrain.model import load_classifier, save_classifier
@@ -163,6 +164,27 @@ def test_balanced_figures_are_those_of_the_same_classifier_on_a_half_captured_se
     none_captured = classification_report(np.zeros(4, bool), np.full(4, 0.1))
     assert np.isnan(none_captured.balanced_precision)
     assert none_captured.balanced_precision_ci == (0.0, 1.0)
+
+
+def test_threshold_at_specificity_is_the_lowest_that_reaches_it() -> None:
+    """Known answers: four non-captures at 0.1-0.4 and one capture; ties move the threshold
+    past the whole tie; labels without non-captures, or a specificity outside [0, 1], are
+    refused."""
+    at = threshold_at_specificity
+    labels = [False, False, False, False, True]
+    probabilities = [0.1, 0.2, 0.3, 0.4, 0.9]
+    threshold = at(labels, probabilities, 0.75)
+    assert 0.3 < threshold <= np.nextafter(0.3, 1.0)  # 3 of 4 below it
+    assert classification_report(labels, probabilities, threshold).specificity == 0.75
+    assert at(labels, probabilities, 0.7) == threshold  # ceil(0.7 * 4) = 3 as well
+    assert 0.4 < at(labels, probabilities, 0.99) < 0.9
+    assert at(labels, probabilities, 0.0) == 0.0
+    tied = at([False] * 4, [0.2, 0.2, 0.2, 0.4], 0.5)
+    assert 0.2 < tied < 0.4  # all three 0.2s fall below: specificity 0.75, the least >= 0.5
+    with pytest.raises(ValueError, match="no non-captures"):
+        at([True, True], [0.3, 0.6], 0.9)
+    with pytest.raises(ValueError, match=r"specificity: 1\.5"):
+        at(labels, probabilities, 1.5)
 
 
 # --- data ------------------------------------------------------------------------------------
@@ -410,6 +432,7 @@ def test_bad_training_settings_are_refused_naming_the_field(
         ({"dropout": 1.0}, r"dropout: 1\.0 is not in \[0, 1\)"),
         ({"learning_rate": 0.0}, r"learning_rate: 0\.0 is not a positive number"),
         ({"threshold": 1.0}, r"threshold: 1\.0 is not a probability"),
+        ({"operating_specificity": 1.0}, r"operating_specificity: 1\.0 is not in \(0, 1\)"),
         ({"lr_plateau_patience": -1}, r"lr_plateau_patience: -1 is negative"),
         ({"lr_plateau_factor": 1.0}, r"lr_plateau_factor: 1\.0 is not in \(0, 1\)"),
         (
@@ -514,6 +537,32 @@ def test_learns_a_known_rule_and_leaves_global_rng_alone(datasets: tuple[Path, P
     p = result.classifier.predict_proba(test.features)
     assert np.all((p >= 0.0) & (p <= 1.0))
     assert np.allclose(p, result.test_probabilities)
+    assert result.operating_point is None  # none asked for
+
+
+def test_operating_point_is_chosen_on_the_validation_split(datasets: tuple[Path, Path]) -> None:
+    """The threshold is the one that reaches the specificity on the validation split (the
+    split recomputed here from the ``sample_id`` hash), the test figures are those of the
+    test probabilities at it, and the model and its 0.5 figures are those of a run without
+    it (it chooses a threshold, it trains nothing)."""
+    data, test = (load_motion(d, "zero_step") for d in datasets)
+    with_point = train(replace(FAST, operating_specificity=0.9), data, test)
+    op = with_point.operating_point
+    assert op is not None and op.target_specificity == 0.9
+    _, val_split = split(data, FAST.val_fraction)
+    val_p = with_point.classifier.predict_proba(val_split.features)
+    assert op.threshold == threshold_at_specificity(val_split.labels, val_p, 0.9)
+    assert op.validation.n == len(val_split) and op.validation.specificity >= 0.9
+    assert op.test == classification_report(
+        test.labels, with_point.test_probabilities, op.threshold
+    )
+    without = train(FAST, data, test)
+    assert np.array_equal(without.test_probabilities, with_point.test_probabilities)
+    assert without.test == with_point.test
+    metrics = op.as_metrics()
+    assert metrics["operating_point.threshold"] == op.threshold
+    assert metrics["operating_point.test_recall"] == op.test.recall
+    assert metrics["operating_point.val_specificity"] == op.validation.specificity
 
 
 def test_plateau_schedule_cuts_the_step_after_epochs_without_progress(
@@ -681,7 +730,9 @@ def test_tracked_run_registers_champion_and_worse_model_does_not_take_it(
 ) -> None:
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     threads = torch.get_num_threads()
-    (first,) = train_cli.run(_cfg(datasets, uri, num_threads=max(1, threads - 1) or 1))
+    (first,) = train_cli.run(
+        _cfg(datasets, uri, num_threads=max(1, threads - 1) or 1, operating_specificity=0.9)
+    )
     assert mlflow.active_run() is None and torch.get_num_threads() == threads
     # long trainings show progress on the console, not only in MLflow
     assert "zero_step member 0 epoch 1: train loss" in capsys.readouterr().err
@@ -704,6 +755,8 @@ def test_tracked_run_registers_champion_and_worse_model_does_not_take_it(
         "test_brier",
         "test_ece",
         "rows_dropped_null",
+        "operating_point.threshold",
+        "operating_point.test_balanced_precision",
     ):
         assert name in run.data.metrics
     # Lineage: the training and test folders are the run's dataset inputs, as generation

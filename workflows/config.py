@@ -265,6 +265,9 @@ class TrainConfig:
         ensemble: Member networks K, their mean probability is used [-].
         calibrate: Temperature scaling on the validation split.
         threshold: Probability from which a problem is predicted captured [-].
+        operating_specificity: Also log the test metrics at the threshold where the
+            validation split's specificity reaches this (an operating point chosen without
+            the test set, metrics ``operating_point.*``), e.g. 0.96; ``None``: none [-].
         seed: Root seed; member k uses ``seed + k`` [-].
         touchdown_targets: One-step motions also learn "captured with a touch-down at or
             before t" for the labeler's earlier touch-down times, as auxiliary outputs
@@ -311,6 +314,7 @@ class TrainConfig:
     ensemble: int = 1
     calibrate: bool = True
     threshold: float = 0.5
+    operating_specificity: float | None = None
     seed: int = 0
     touchdown_targets: bool = True
     reason_targets: bool = True

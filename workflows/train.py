@@ -104,6 +104,7 @@ def settings_of(cfg: TrainConfig) -> TrainSettings:
         ensemble=cfg.ensemble,
         calibrate=cfg.calibrate,
         threshold=cfg.threshold,
+        operating_specificity=cfg.operating_specificity,
         seed=cfg.seed,
         touchdown_targets=cfg.touchdown_targets,
         reason_targets=cfg.reason_targets,
@@ -230,6 +231,7 @@ def _train_motion(
             "temperature": result.temperature,
         }
         | {f"best_epoch.m{k}": e for k, e in enumerate(result.best_epochs)}
+        | (result.operating_point.as_metrics() if result.operating_point else {})
     )
     hashes = {
         "dataset_manifest_sha256": data.manifest_sha256,
@@ -390,6 +392,15 @@ def main(dict_cfg: DictConfig) -> None:
             f"  precision {t.precision:.4f}, recall {t.recall:.4f}; on a test set half "
             f"captures: precision {t.balanced_precision:.4f}, accuracy {t.balanced_accuracy:.4f}"
         )
+        op = o.result.operating_point
+        if op is not None:
+            v, u = op.validation, op.test
+            print(
+                f"  at threshold {op.threshold:.4f} (validation specificity {v.specificity:.4f}"
+                f" >= {op.target_specificity:g}): test recall {u.recall:.4f}, specificity "
+                f"{u.specificity:.4f}, on a test set half captures: precision "
+                f"{u.balanced_precision:.4f}, accuracy {u.balanced_accuracy:.4f}"
+            )
         if o.promotion is not None:
             verdict = "champion" if o.promotion.promoted else "not promoted"
             print(f"  {verdict}: {o.promotion.reason}")
