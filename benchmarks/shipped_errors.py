@@ -10,12 +10,18 @@ breakdown for the models it trains, with the same counting (its ``errors_by_reas
 ``--at-specificity S`` also scores the model at the threshold where its specificity on this
 test set reaches ``S`` (e.g. the 0.96 that the paper's precision and recall imply on a
 half-captured test set): where its ROC curve passes a published operating point. That
-threshold is read off the test set itself, so its figures are not held-out ones.
+threshold is read off the test set itself, so its figures are not held-out ones. With
+``--val-data DIR`` (a training data folder, finished shards only) the threshold is read off
+that folder's validation split instead (the ``sample_id`` hash of :func:`captrain.data.split`
+at the model's ``val_fraction``): held out for a model trained on any of that folder's samples
+with the same ``val_fraction`` (its training rows are never validation rows), as
+``cap-train operating_specificity=S`` chooses it.
 With ``--json`` the last line of stdout is::
 
     {"model", "motion", "version", "test", "threshold", "test_rows", "errors", "accuracy",
      "errors_by_reason": {reason: [errors, samples]}, "metrics": {name: value},
-     "at_specificity": null | {"target", "threshold", "metrics"}, "date"}
+     "at_specificity": null | {"target", "threshold", "chosen_on", "metrics",
+                               "validation_rows", "validation_metrics"}, "date"}
 
 where ``metrics`` are :meth:`ClassificationReport.as_metrics` (precision, recall,
 specificity, balanced figures, with their 95 % intervals) at that threshold.
@@ -39,7 +45,7 @@ from pathlib import Path  # noqa: E402
 
 from learning_curve import errors_by_reason, reasons_by_id  # noqa: E402  (beside this script)
 
-from captrain.data import load_motion  # noqa: E402
+from captrain.data import load_motion, split  # noqa: E402
 from captrain.inference import CapturabilityModel  # noqa: E402
 from captrain.metrics import classification_report, threshold_at_specificity  # noqa: E402
 from captrain.shipped import ShippedModelError, read_shipped  # noqa: E402
@@ -65,19 +71,31 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="also score at the threshold where the test specificity reaches this, in (0, 1)",
     )
+    parser.add_argument(
+        "--val-data",
+        type=Path,
+        default=None,
+        help="with --at-specificity: read the threshold off this training data folder's "
+        "validation split (held out) instead of the test set",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = parser.parse_args(argv)
+    if args.val_data is not None and args.at_specificity is None:
+        parser.error("--val-data: only with --at-specificity S (e.g. --at-specificity 0.96)")
+    if args.val_data is not None and not args.val_data.is_dir():
+        parser.error(f"--val-data: {args.val_data} is not a folder; pass the training data root")
     if args.at_specificity is not None and not 0.0 < args.at_specificity < 1.0:
         parser.error(f"--at-specificity: {args.at_specificity} is not in (0, 1); pass e.g. 0.96")
     if not args.model.is_dir():
         parser.error(f"--model: {args.model} is not a folder; pass e.g. models/zero_step")
     model = CapturabilityModel.load(str(args.model))  # checks the feature schema
+    try:
+        shipped = read_shipped(args.model)
+    except ShippedModelError:  # not a cap-ship folder
+        shipped = None
     threshold = args.threshold
     if threshold is None:
-        try:
-            threshold = read_shipped(args.model).threshold
-        except ShippedModelError:  # not a cap-ship folder
-            threshold = None
+        threshold = shipped.threshold if shipped is not None else None
         threshold = 0.5 if threshold is None else threshold
     test = load_motion(args.test, model.motion)  # validated: the yardstick must be complete
     reasons = reasons_by_id(args.test, model.motion)
@@ -87,16 +105,34 @@ def main(argv: list[str] | None = None) -> int:
     report = classification_report(test.labels, probabilities, threshold)
     at_specificity = None
     if args.at_specificity is not None:
-        chosen = threshold_at_specificity(test.labels, probabilities, args.at_specificity)
+        validation = None
+        if args.val_data is None:
+            chosen = threshold_at_specificity(test.labels, probabilities, args.at_specificity)
+            where = "read off this test set"
+        else:
+            params = shipped.params if shipped is not None else {}
+            val_fraction = float(params.get("val_fraction", 0.2))
+            data = load_motion(args.val_data, model.motion, finished_only=True)
+            _, val_split = split(data, val_fraction)
+            val_p = model.predict_proba(val_split.features)
+            chosen = threshold_at_specificity(val_split.labels, val_p, args.at_specificity)
+            validation = classification_report(val_split.labels, val_p, chosen)
+            where = (
+                f"read off the {len(val_split)} validation rows of {args.val_data} at "
+                f"val_fraction {val_fraction:g}: held out"
+            )
         there = classification_report(test.labels, probabilities, chosen)
         at_specificity = {
             "target": args.at_specificity,
             "threshold": chosen,
+            "chosen_on": "test" if validation is None else "validation",
             "metrics": there.as_metrics(prefix=""),
+            "validation_rows": None if validation is None else validation.n,
+            "validation_metrics": None if validation is None else validation.as_metrics(""),
         }
         print(
-            f"at specificity >= {args.at_specificity:g} (threshold {chosen:.4f}, read off this "
-            f"test set): recall {there.recall:.4f}, specificity {there.specificity:.4f}, "
+            f"at specificity >= {args.at_specificity:g} (threshold {chosen:.4f}, {where}): "
+            f"test recall {there.recall:.4f}, specificity {there.specificity:.4f}, "
             f"balanced precision {there.balanced_precision:.4f}, balanced accuracy "
             f"{there.balanced_accuracy:.4f}",
             file=sys.stderr,

@@ -243,8 +243,9 @@ def test_shipped_errors_counts_a_saved_models_wrong_predictions_by_reason(
     a missing model folder is a usage error naming ``--model``."""
     import pyarrow.dataset as pads
 
-    from captrain.data import load_motion
+    from captrain.data import load_motion, split
     from captrain.inference import CapturabilityModel
+    from captrain.metrics import threshold_at_specificity
     from captrain.shipped import read_shipped
 
     write_synthetic_dataset(tmp_path, samples=60, seed=7, shard_size=30, null_fraction=0.0)
@@ -258,6 +259,7 @@ def test_shipped_errors_counts_a_saved_models_wrong_predictions_by_reason(
 
     threshold = read_shipped(shipped).threshold
     threshold = 0.5 if threshold is None else threshold
+    shipped_params = read_shipped(shipped).params
     test = load_motion(tmp_path, "zero_step")
     predicted = CapturabilityModel.load(str(shipped)).predict_proba(test.features) >= threshold
     table = pads.dataset(tmp_path / "zero_step", format="parquet").to_table()
@@ -284,6 +286,30 @@ def test_shipped_errors_counts_a_saved_models_wrong_predictions_by_reason(
     negatives = sum(n for r, (_, n) in expected.items() if r != "captured")
     below = at["metrics"]["specificity"] * negatives
     assert below == pytest.approx(np.ceil(0.9 * negatives))  # the lowest such threshold
+    assert at["chosen_on"] == "test" and at["validation_rows"] is None
+    # --val-data: the threshold from a training folder's validation split (held out), as
+    # computed here from the sample_id hash at the model's val_fraction.
+    val_root = tmp_path / "val_root"
+    write_synthetic_dataset(val_root, samples=200, seed=8, shard_size=100, null_fraction=0.0)
+    held_out = subprocess.run(
+        [*argv, "--at-specificity", "0.9", "--val-data", str(val_root)],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    at_val = json.loads(held_out.stdout.strip().splitlines()[-1])["at_specificity"]
+    _, val_split = split(load_motion(val_root, "zero_step"), float(shipped_params["val_fraction"]))
+    model = CapturabilityModel.load(str(shipped))
+    expected_threshold = threshold_at_specificity(
+        val_split.labels, model.predict_proba(val_split.features), 0.9
+    )
+    assert at_val["chosen_on"] == "validation" and at_val["threshold"] == expected_threshold
+    assert at_val["validation_rows"] == len(val_split) > 0
+    assert at_val["validation_metrics"]["specificity"] >= 0.9
+    assert at_val["metrics"]["n"] == 60  # scored on the test set
+    lone = subprocess.run([*argv, "--val-data", str(val_root)], capture_output=True, text=True)
+    assert lone.returncode != 0 and "--val-data: only with --at-specificity" in lone.stderr
     out_of_range = subprocess.run(
         [*argv, "--at-specificity", "1.5"], capture_output=True, text=True
     )
