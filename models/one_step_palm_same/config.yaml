@@ -1,4 +1,4 @@
-# Parameters of MLflow run b4ea84b27e8a40168b5d492057eb0a67, nested at the dots and typed
+# Parameters of MLflow run f04b7155b25f4eccaddc589b630e96ac, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 allow_incomplete_data: true
@@ -25,6 +25,7 @@ model:
   hidden_units: null
 motion: one_step_palm_same
 num_threads: 1
+operating_specificity: 0.96
 patience: 30
 reason_targets: true
 register: true
