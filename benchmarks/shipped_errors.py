@@ -49,6 +49,7 @@ from captrain.data import load_motion, split  # noqa: E402
 from captrain.inference import CapturabilityModel  # noqa: E402
 from captrain.metrics import classification_report, threshold_at_specificity  # noqa: E402
 from captrain.shipped import ShippedModelError, read_shipped  # noqa: E402
+from captrain.train import operating_point  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -115,8 +116,10 @@ def main(argv: list[str] | None = None) -> int:
             data = load_motion(args.val_data, model.motion, finished_only=True)
             _, val_split = split(data, val_fraction)
             val_p = model.predict_proba(val_split.features)
-            chosen = threshold_at_specificity(val_split.labels, val_p, args.at_specificity)
-            validation = classification_report(val_split.labels, val_p, chosen)
+            point = operating_point(
+                args.at_specificity, val_split.labels, val_p, test.labels, probabilities
+            )
+            chosen, validation = point.threshold, point.validation
             where = (
                 f"read off the {len(val_split)} validation rows of {args.val_data} at "
                 f"val_fraction {val_fraction:g}: held out"
