@@ -21,17 +21,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import mlflow.artifacts
-import mlflow.pyfunc
 import numpy as np
 import numpy.typing as npt
 from mlflow import MlflowClient
 from mlflow.exceptions import MlflowException
+from mlflow.models import Model
 
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from captrain.errors import FeatureSchemaError, ModelNotFoundError
 from captrain.model import SPEC_FILE, CapturabilityClassifier, FrozenClassifier, load_classifier
-from captrain.pyfunc import CapturabilityPyfunc
+from captrain.pyfunc import ARTIFACT_KEY
 from captrain.registry import motion_of_registered
 
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "models"
@@ -179,24 +179,32 @@ def _resolved_folder(
 
 
 def _load_folder(folder: Path) -> CapturabilityClassifier:
-    """A classifier from an MLflow pyfunc folder or a :func:`save_classifier` folder."""
+    """A classifier from an MLflow pyfunc folder or a :func:`save_classifier` folder.
+
+    An MLflow folder's ``classifier`` artifact is read with this checkout's
+    :func:`load_classifier`; its ``python_model.pkl`` is not unpickled (no code from a model
+    folder runs here, and a pickle written by another checkout's ``captrain`` cannot shadow
+    today's classes)."""
     if (folder / SPEC_FILE).is_file():
         return load_classifier(folder)
     if not (folder / "MLmodel").is_file():
         raise ModelNotFoundError(f"{folder}: neither an MLflow model (MLmodel) nor {SPEC_FILE}")
-    pyfunc = mlflow.pyfunc.load_model(str(folder))
-    inner = pyfunc.unwrap_python_model()
-    if not isinstance(inner, CapturabilityPyfunc):
-        raise ModelNotFoundError(f"{folder}: not a capturability model ({type(inner).__name__})")
-    signature = pyfunc.metadata.get_input_schema()
-    if (
-        signature is not None
-        and tuple(signature.input_names()) != inner.classifier.spec.feature_names
-    ):
-        raise FeatureSchemaError(
-            f"{folder} signature", inner.classifier.spec.feature_names, signature.input_names()
+    model = Model.load(str(folder / "MLmodel"))
+    flavor = model.flavors.get("python_function", {})
+    artifact = (flavor.get("artifacts") or {}).get(ARTIFACT_KEY) or {}
+    path = artifact.get("path") if isinstance(artifact, dict) else None
+    if not path or not (folder / path / SPEC_FILE).is_file():
+        raise ModelNotFoundError(
+            f"{folder}: not a capturability model (its python_function flavour has no "
+            f"'{ARTIFACT_KEY}' artifact with a {SPEC_FILE}); log it with cap-train"
         )
-    return inner.classifier
+    classifier = load_classifier(folder / path)
+    signature = model.get_input_schema()
+    if signature is not None and tuple(signature.input_names()) != classifier.spec.feature_names:
+        raise FeatureSchemaError(
+            f"{folder} signature", classifier.spec.feature_names, signature.input_names()
+        )
+    return classifier
 
 
 def check_feature_schema(classifier: CapturabilityClassifier, where: str) -> None:

@@ -2,13 +2,25 @@
 
 The weights travel as the artifact ``classifier`` (the folder of
 :func:`captrain.model.save_classifier`: ``spec.json`` and a ``state_dict``), so the model
-loads with the plain MLflow client and accepts any batch size (no ``torch.export`` graph).
+accepts any batch size (no ``torch.export`` graph). The wrapper's code travels in
+``python_model.pkl`` itself: :func:`pickled_by_value` makes cloudpickle store the classes and
+functions of :data:`SELF_CONTAINED_MODULES` (this module, :mod:`captrain.model`,
+:mod:`captrain.errors`; they import only mlflow, torch, numpy and pandas) by value rather than
+by name. So a plain MLflow client without this project installed loads a model folder; a
+pickle by name would import ``captrain``, whose package imports Pinocchio. The project itself
+never unpickles it: :mod:`captrain.inference` reads the ``classifier`` artifact with today's
+code.
 """
 
 from __future__ import annotations
 
+import contextlib
+import sys
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
+import cloudpickle
 import numpy as np
 import pandas as pd
 from mlflow.pyfunc import PythonModel
@@ -16,6 +28,10 @@ from mlflow.pyfunc import PythonModel
 from captrain.model import CapturabilityClassifier, load_classifier
 
 ARTIFACT_KEY = "classifier"
+#: The modules whose code is pickled into ``python_model.pkl`` (:func:`pickled_by_value`).
+SELF_CONTAINED_MODULES = ("captrain.errors", "captrain.model", "captrain.pyfunc")
+#: The distributions a model folder needs (its ``requirements.txt``): none of this project.
+MODEL_REQUIREMENTS = ("mlflow", "cloudpickle", "torch", "numpy", "pandas")
 
 
 class CapturabilityPyfunc(PythonModel):
@@ -32,3 +48,24 @@ class CapturabilityPyfunc(PythonModel):
         if missing:
             raise ValueError(f"input lacks feature columns {missing}; expected {names}")
         return self.classifier.predict_proba(model_input[names].to_numpy(dtype=np.float64))
+
+
+@contextlib.contextmanager
+def pickled_by_value() -> Iterator[None]:
+    """While open, cloudpickle stores :data:`SELF_CONTAINED_MODULES`' code by value (module
+    doc); wrap ``mlflow.pyfunc.log_model`` in it. The registration is undone on exit."""
+    modules = [sys.modules[name] for name in SELF_CONTAINED_MODULES]
+    for module in modules:
+        cloudpickle.register_pickle_by_value(module)
+    try:
+        yield
+    finally:
+        for module in modules:
+            cloudpickle.unregister_pickle_by_value(module)
+
+
+def write_python_model(path: Path) -> None:
+    """Write a self-contained ``python_model.pkl`` (:func:`pickled_by_value`) to ``path``:
+    what ``mlflow.pyfunc.log_model`` writes for ``python_model=CapturabilityPyfunc()``."""
+    with pickled_by_value(), open(path, "wb") as f:
+        cloudpickle.dump(CapturabilityPyfunc(), f)

@@ -1,8 +1,9 @@
 """Logging the classifier to MLflow, registering it and moving the ``champion`` alias.
 
 The model is logged as a :class:`captrain.pyfunc.CapturabilityPyfunc` with a column
-signature (the feature names), an input example of two rows and explicit pip requirements
-(no environment inference subprocess), and registered as ``capturability-<motion>``. Each
+signature (the feature names), an input example of two rows, its wrapper's code pickled by
+value (a plain MLflow client loads it) and explicit pip requirements (no environment
+inference subprocess; not this project), and registered as ``capturability-<motion>``. Each
 version carries the tags ``test_accuracy``, ``test_set_sha256``, ``test_threshold``,
 ``feature_schema_version`` and ``motion``.
 
@@ -37,7 +38,12 @@ from mlflow.models import infer_signature
 
 from captrain.errors import CaptrainError
 from captrain.model import CapturabilityClassifier, save_classifier
-from captrain.pyfunc import ARTIFACT_KEY, CapturabilityPyfunc
+from captrain.pyfunc import (
+    ARTIFACT_KEY,
+    MODEL_REQUIREMENTS,
+    CapturabilityPyfunc,
+    pickled_by_value,
+)
 
 CHAMPION = "champion"
 TAG_ACCURACY = "test_accuracy"
@@ -87,10 +93,12 @@ def version_tags(
     return tags
 
 
-def _requirements() -> list[str]:
-    names = ("mlflow", "torch", "numpy", "pandas", "capture-planner")
+def model_requirements() -> list[str]:
+    """The pinned pip requirements of a logged model: :data:`captrain.pyfunc.MODEL_REQUIREMENTS`
+    at the versions installed here. Not this project: the wrapper's code is in the pickle
+    (:func:`captrain.pyfunc.pickled_by_value`), and ``capture-planner`` is on no index."""
     out = []
-    for name in names:
+    for name in MODEL_REQUIREMENTS:
         try:
             out.append(f"{name}=={importlib.metadata.version(name)}")
         except importlib.metadata.PackageNotFoundError:
@@ -122,20 +130,21 @@ def log_classifier(
     signature = infer_signature(example, classifier.predict_proba(example.to_numpy()))
     with tempfile.TemporaryDirectory() as tmp:
         folder = save_classifier(classifier, Path(tmp) / "classifier")
-        info = mlflow.pyfunc.log_model(
-            name="model",
-            python_model=CapturabilityPyfunc(),
-            artifacts={ARTIFACT_KEY: str(folder)},
-            signature=signature,
-            input_example=example,
-            pip_requirements=_requirements(),
-            registered_model_name=registered_model_name,
-            metadata={
-                "motion": classifier.spec.motion,
-                "feature_names": names,
-                "feature_schema_version": classifier.spec.feature_schema_version,
-            },
-        )
+        with pickled_by_value():
+            info = mlflow.pyfunc.log_model(
+                name="model",
+                python_model=CapturabilityPyfunc(),
+                artifacts={ARTIFACT_KEY: str(folder)},
+                signature=signature,
+                input_example=example,
+                pip_requirements=model_requirements(),
+                registered_model_name=registered_model_name,
+                metadata={
+                    "motion": classifier.spec.motion,
+                    "feature_names": names,
+                    "feature_schema_version": classifier.spec.feature_schema_version,
+                },
+            )
     version = info.registered_model_version
     if registered_model_name is not None and version is not None:
         client = MlflowClient()

@@ -7,7 +7,8 @@ model. A folder holds:
 - the MLflow model files of the registered version (``MLmodel``, ``python_model.pkl``,
   ``artifacts/classifier/`` with ``spec.json`` and the weights, the environment files and a
   two-row input example): ``mlflow.pyfunc.load_model(folder)`` loads it with a plain MLflow
-  client (a DataFrame of the signature's feature columns in, the probability of capture out);
+  client, without this project installed (a DataFrame of the signature's feature columns in,
+  the probability of capture out; :func:`make_self_contained`);
 - ``metrics.json``: ``run_id``, ``metrics`` (every metric of the training run that logged it,
   last value: test accuracy, precision and recall with 95 % Wilson intervals, ROC AUC, Brier
   score, ECE, row counts, ...; non-finite values as ``null``) and ``dataset`` (the run's
@@ -25,8 +26,10 @@ folder beside it, then renamed over the old one (which is kept until then).
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import math
+import re
 import shutil
 import tempfile
 import uuid
@@ -45,6 +48,7 @@ from mlflow.entities.model_registry import ModelVersion
 from capgen.capture.problem import MOTIONS
 from captrain.errors import FeatureSchemaError, ModelNotFoundError, ShippedModelError
 from captrain.inference import SHIPPED_RECORD, CapturabilityModel
+from captrain.pyfunc import write_python_model
 from captrain.registry import (
     DATASET_HASH_TAGS,
     TAG_ACCURACY,
@@ -59,6 +63,9 @@ CONFIG_FILE = "config.yaml"
 REGISTERED_FILE = SHIPPED_RECORD
 #: The files ``cap-ship`` writes beside the MLflow model files.
 METADATA_FILES = (METRICS_FILE, PARAMS_FILE, CONFIG_FILE, REGISTERED_FILE)
+
+#: This project's distribution, which a model folder must not require (it is on no index).
+PROJECT_DISTRIBUTION = "capture-planner"
 
 _SHIP_FIX = "Write it with `cap-ship motion=<motion>` from a registry that holds the model"
 
@@ -146,6 +153,7 @@ def ship_version(
             )
         )
         write_metadata(folder, mv, run, tracking_uri)
+        make_self_contained(folder)
         shipped = read_shipped(folder)
         if target.name in MOTIONS and shipped.motion != target.name:
             raise ShippedModelError(
@@ -157,6 +165,56 @@ def ship_version(
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return replace(shipped, folder=target)
+
+
+def make_self_contained(folder: Path) -> None:
+    """Make an MLflow model folder load with a plain MLflow client (no ``capture-planner``).
+
+    Rewrites ``python_model.pkl`` with the wrapper's code pickled by value
+    (:func:`captrain.pyfunc.write_python_model`) and drops ``capture-planner`` (on no index)
+    from ``requirements.txt`` and ``conda.yaml``, adding the ``cloudpickle`` that wrote the
+    pickle; the other pins (mlflow, torch, numpy, pandas) are kept as logged. The weights,
+    signature and metadata are not touched. For folders logged before the wrapper was
+    pickled by value; idempotent. Each file is written to a temporary name and renamed."""
+    folder = Path(folder)
+    if not (folder / "MLmodel").is_file():
+        raise ShippedModelError(
+            str(folder), "not an MLflow model folder (no MLmodel file)", _SHIP_FIX
+        )
+    pickle_tmp = folder / ".python_model.pkl.tmp"
+    write_python_model(pickle_tmp)
+    pickle_tmp.replace(folder / "python_model.pkl")
+    pin = f"cloudpickle=={importlib.metadata.version('cloudpickle')}"
+    requirements = folder / "requirements.txt"
+    if requirements.is_file():
+        lines = _model_pins(requirements.read_text().splitlines(), pin)
+        _replace_text(requirements, "".join(f"{line}\n" for line in lines))
+    conda = folder / "conda.yaml"
+    if conda.is_file():
+        env = yaml.safe_load(conda.read_text())
+        for dep in env.get("dependencies", []) if isinstance(env, dict) else []:
+            if isinstance(dep, dict) and isinstance(dep.get("pip"), list):
+                dep["pip"] = _model_pins([str(x) for x in dep["pip"]], pin)
+        _replace_text(conda, yaml.safe_dump(env, sort_keys=False, default_flow_style=False))
+
+
+def _model_pins(lines: list[str], cloudpickle_pin: str) -> list[str]:
+    """``lines`` of pip requirements without this project's, with ``cloudpickle_pin`` unless
+    a cloudpickle line is there."""
+
+    def name(line: str) -> str:
+        return re.split(r"[<>=!~\[; ]", line.strip(), maxsplit=1)[0].lower().replace("_", "-")
+
+    kept = [line for line in lines if line.strip() and name(line) != PROJECT_DISTRIBUTION]
+    if not any(name(line) == "cloudpickle" for line in kept):
+        kept.insert(1 if kept and name(kept[0]) == "mlflow" else 0, cloudpickle_pin)
+    return kept
+
+
+def _replace_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def write_metadata(folder: Path, mv: ModelVersion, run: Run, tracking_uri: str) -> None:

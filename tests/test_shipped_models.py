@@ -1,17 +1,15 @@
 """The models shipped in ``models/<motion>/``: what a fresh checkout gets without training.
 
-Each shipped folder must load with a plain MLflow client in a fresh process (no ``captrain``
-imported first) and predict probabilities for its own input example, carry the metrics it was
-shipped with, match the feature schema of :mod:`capgen.features`, and make physical sense:
-a robot standing still is capturable, a push far past the capture point is not, and a
-mirrored problem gets the same probability.
+Each shipped folder must load with a plain MLflow client in a fresh process (none of this
+project's packages importable) and predict probabilities for its own input example, carry
+the metrics it was shipped with, match the feature schema of :mod:`capgen.features`, and
+make physical sense: a robot standing still is capturable, a push far past the capture
+point is not, and a mirrored problem gets the same probability.
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +20,7 @@ from palm_problems import (
     KnownLabel,
     palm_on_a_wall,
 )
+from plain_client import run_plain_client
 
 from capgen.capture.problem import CaptureProblem
 from capgen.features import problem_features
@@ -49,14 +48,9 @@ print(json.dumps([float(p) for p in model.predict(frame)]))
 
 
 @pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
-def test_shipped_model_loads_with_plain_mlflow(folder: Path) -> None:
-    done = subprocess.run(
-        [sys.executable, "-c", _PLAIN_LOAD, str(folder)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
+def test_shipped_model_loads_with_plain_mlflow(folder: Path, tmp_path: Path) -> None:
+    """Without this project's packages (``tests/plain_client.py``), outside the checkout."""
+    done = run_plain_client(_PLAIN_LOAD, [str(folder)], tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
     probabilities = json.loads(done.stdout.strip().splitlines()[-1])
     assert len(probabilities) >= 2

@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
+import cloudpickle
 import numpy as np
 import pytest
 import yaml
@@ -21,11 +20,13 @@ from hydra import compose, initialize_config_dir
 from mlflow import MlflowClient
 from model_fixtures import train_small_champion
 from omegaconf import OmegaConf
+from plain_client import run_plain_client
 
 from captrain.errors import ModelNotFoundError, ShippedModelError
 from captrain.inference import CapturabilityModel
+from captrain.pyfunc import CapturabilityPyfunc
 from captrain.registry import CHAMPION, TAG_ACCURACY, TAG_TEST_SHA, registered_name
-from captrain.shipped import METADATA_FILES, read_shipped
+from captrain.shipped import METADATA_FILES, make_self_contained, read_shipped
 from workflows import register as register_cli
 from workflows import ship as ship_cli
 from workflows.config import CONF_DIR, RegisterConfig, ShipConfig
@@ -94,9 +95,17 @@ def test_ship_writes_a_small_folder_with_metadata_that_plain_mlflow_loads(
     config = yaml.safe_load((folder / "config.yaml").read_text())
     assert config["hidden"] == [16, 16] and config["learning_rate"] == 0.003
     assert config["mlflow"]["experiment"] == "captrain" and config["mlflow"]["run_name"] is None
+    requirements = (folder / "requirements.txt").read_text().splitlines()
+    assert {r.split("==")[0] for r in requirements} == {
+        "mlflow",
+        "cloudpickle",
+        "torch",
+        "numpy",
+        "pandas",
+    }
 
-    # A plain MLflow client in a fresh process, outside the repository: the signature's
-    # columns in, probabilities out.
+    # A plain MLflow client in a fresh process, outside the repository and without this
+    # project's packages: the signature's columns in, probabilities out.
     code = (
         "import json, sys, mlflow.pyfunc, pandas as pd\n"
         "m = mlflow.pyfunc.load_model(sys.argv[1])\n"
@@ -104,19 +113,65 @@ def test_ship_writes_a_small_folder_with_metadata_that_plain_mlflow_loads(
         "frame = pd.DataFrame(json.loads(sys.argv[2]), columns=names)\n"
         "print(json.dumps([float(p) for p in m.predict(frame)]))\n"
     )
-    done = subprocess.run(
-        [sys.executable, "-c", code, str(folder), json.dumps(BATCH.tolist())],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = run_plain_client(code, [str(folder), json.dumps(BATCH.tolist())], tmp_path)
     assert done.returncode == 0, done.stderr
     p = np.array(json.loads(done.stdout.strip().splitlines()[-1]))
     assert p.shape == (2,) and np.all((p >= 0.0) & (p <= 1.0))
     registry = CapturabilityModel.load(URI, tracking_uri=uri).predict_proba(BATCH)
     assert np.allclose(p, registry)
+
+
+_PLAIN_PREDICT = (
+    "import json, sys, mlflow.pyfunc, pandas as pd\n"
+    "m = mlflow.pyfunc.load_model(sys.argv[1])\n"
+    "names = m.metadata.get_input_schema().input_names()\n"
+    "frame = pd.DataFrame(json.loads(sys.argv[2]), columns=names)\n"
+    "print(json.dumps([float(p) for p in m.predict(frame)]))\n"
+)
+
+
+def test_make_self_contained_mends_a_folder_whose_wrapper_was_pickled_by_name(
+    models: Path, tmp_path: Path
+) -> None:
+    """A folder written before the wrapper was pickled by value (``python_model.pkl`` names
+    ``captrain.pyfunc``, ``requirements.txt`` pins capture-planner, as the first shipped
+    models did) fails on a plain client; :func:`make_self_contained` mends it in place."""
+    folder = tmp_path / "zero_step"
+    shutil.copytree(models / "zero_step", folder)
+    with open(folder / "python_model.pkl", "wb") as f:
+        cloudpickle.dump(CapturabilityPyfunc(), f)  # by name: what MLflow wrote before
+    pins = (
+        "mlflow==3.18.0\ntorch==2.13.0+cpu\nnumpy==2.4.6\npandas==3.1.2\ncapture-planner==0.1.0\n"
+    )
+    (folder / "requirements.txt").write_text(pins)
+    conda = yaml.safe_load((folder / "conda.yaml").read_text())
+    conda["dependencies"][-1]["pip"] = pins.split()
+    (folder / "conda.yaml").write_text(yaml.safe_dump(conda))
+    weights = (folder / "artifacts" / "classifier" / "classifier.pt").read_bytes()
+    batch = json.dumps(BATCH.tolist())
+
+    old = run_plain_client(_PLAIN_PREDICT, [str(folder), batch], tmp_path)
+    assert old.returncode != 0 and "No module named 'captrain" in old.stderr
+
+    make_self_contained(folder)
+    make_self_contained(folder)  # idempotent
+    done = run_plain_client(_PLAIN_PREDICT, [str(folder), batch], tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    p = json.loads(done.stdout.strip().splitlines()[-1])
+    assert np.allclose(p, CapturabilityModel.load(str(folder)).predict_proba(BATCH))
+    assert (folder / "requirements.txt").read_text().splitlines() == [
+        "mlflow==3.18.0",
+        f"cloudpickle=={cloudpickle.__version__}",
+        "torch==2.13.0+cpu",
+        "numpy==2.4.6",
+        "pandas==3.1.2",
+    ]
+    pip = yaml.safe_load((folder / "conda.yaml").read_text())["dependencies"][-1]["pip"]
+    assert "capture-planner==0.1.0" not in pip and pip[1].startswith("cloudpickle==")
+    assert (folder / "artifacts" / "classifier" / "classifier.pt").read_bytes() == weights
+    assert not list(folder.glob(".*.tmp"))
+    with pytest.raises(ShippedModelError, match="no MLmodel"):
+        make_self_contained(tmp_path / "nowhere")
 
 
 def test_reship_replaces_the_folder_and_a_failed_ship_keeps_the_old_one(

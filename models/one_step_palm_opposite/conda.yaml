@@ -5,8 +5,8 @@ dependencies:
 - pip<=26.3.1
 - pip:
   - mlflow==3.18.0
+  - cloudpickle==3.1.3
   - torch==2.13.0+cpu
   - numpy==2.4.6
   - pandas==3.1.2
-  - capture-planner==0.1.0
 name: mlflow-env
