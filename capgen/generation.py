@@ -56,6 +56,7 @@ from capgen.reuse import (
     check_reusable,
     earlier_touchdowns,
     reuse_action,
+    settings_differences,
 )
 from capgen.robot import RobotConfig, RobotModel, load_robot
 
@@ -826,7 +827,7 @@ def _prepare(
     removed = shards.remove_stale_temporaries(motion_dir)
     specs = plan_shards(settings, sampler, featuriser, code)
     digest = specs[0].config_hash
-    previous = _previous_manifest(motion_dir, digest)
+    previous = _previous_manifest(motion_dir, digest, asdict(settings))
     names = tuple(featuriser.feature_names(settings.motion))
     columns = shards.schema_to_json(shards.shard_schema(settings.motion, names))
     plan = _MotionPlan(settings, motion_dir, digest, columns, specs, previous, removed)
@@ -931,9 +932,11 @@ def _previous_reuse(motion_dir: Path) -> object:
         return None
 
 
-def _previous_manifest(motion_dir: Path, digest: str) -> dict[int, Mapping[str, Any]]:
+def _previous_manifest(
+    motion_dir: Path, digest: str, settings: Mapping[str, Any]
+) -> dict[int, Mapping[str, Any]]:
     """Shard entries of an existing manifest of the same config; a different config is an
-    error (a folder holds one dataset)."""
+    error (a folder holds one dataset) that names the settings that differ."""
     if not (motion_dir / shards.MANIFEST_NAME).is_file():
         _refuse_foreign_shards(motion_dir, digest)
         return {}
@@ -944,12 +947,65 @@ def _previous_manifest(motion_dir: Path, digest: str) -> dict[int, Mapping[str, 
         # another config's
         _refuse_foreign_shards(motion_dir, digest)
         return {}
-    if manifest.get("config_hash") != digest:
-        raise GenerationError(
-            f"{motion_dir} holds a dataset of config {manifest.get('config_hash')}, this run's "
-            f"config is {digest}: choose another 'out' or delete that folder"
-        )
+    _refuse_foreign_manifest(motion_dir, manifest, digest, settings)
     return {int(e["index"]): e for e in manifest["shards"]}
+
+
+#: How many differing settings a refusal names (the rest are counted).
+_DIFFERENCES_NAMED = 6
+
+
+def _refuse_foreign_manifest(
+    motion_dir: Path, manifest: Mapping[str, Any], digest: str, settings: Mapping[str, Any]
+) -> None:
+    """Raise :class:`GenerationError` when ``manifest`` is of another config than ``digest``,
+    naming each setting (dotted, as a ``cap-generate`` override) whose value differs."""
+    if manifest.get("config_hash") == digest:
+        return
+    stored = manifest.get("settings")
+    as_stored = json.loads(json.dumps(settings))  # tuples as lists, as the manifest has them
+    differences = settings_differences(stored, as_stored) if isinstance(stored, Mapping) else []
+    named = [
+        f"{'.'.join(path)}={json.dumps(old)} there, {json.dumps(new)} in this run"
+        for path, old, new in differences[:_DIFFERENCES_NAMED]
+    ]
+    if len(differences) > _DIFFERENCES_NAMED:
+        named.append(f"and {len(differences) - _DIFFERENCES_NAMED} more")
+    why = (
+        "; ".join(named)
+        if named
+        else "the same settings, another sampler, feature layout or shard schema version"
+    )
+    raise GenerationError(
+        f"{motion_dir} holds a dataset of another config ({why}; config "
+        f"{str(manifest.get('config_hash'))[:12]}, this run's {digest[:12]}): resume it with "
+        "its settings, choose another 'out', or delete that folder"
+    )
+
+
+def check_output_folders(
+    settings: Sequence[GenerationSettings],
+    out_dir: Path | str,
+    sampler: Sampler | None = None,
+    featuriser: Featuriser | None = None,
+) -> None:
+    """Refuse, reading only, a run whose ``out_dir/<motion>`` holds a manifest of another
+    config (:class:`GenerationError` naming the settings that differ). :func:`generate` checks
+    the same under its lock; a driver calls this first so that a refusal starts no Ray
+    instance and opens no MLflow run."""
+    sampler = sampler or default_sampler()
+    featuriser = featuriser or default_featuriser()
+    for s in settings:
+        motion_dir = Path(out_dir) / s.motion
+        if not (motion_dir / shards.MANIFEST_NAME).is_file():
+            continue
+        try:
+            manifest = shards.read_manifest(motion_dir)
+        except shards.ShardError:
+            continue  # generate() re-checks its shards one by one
+        _refuse_foreign_manifest(
+            motion_dir, manifest, config_hash(s, sampler, featuriser), asdict(s)
+        )
 
 
 def _refuse_foreign_shards(motion_dir: Path, digest: str) -> None:
@@ -1257,6 +1313,7 @@ __all__ = [
     "ShardRecord",
     "ShardSpec",
     "ShardsFailedError",
+    "check_output_folders",
     "check_reuse_sources",
     "code_version",
     "config_hash",

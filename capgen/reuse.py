@@ -177,4 +177,5 @@ __all__ = [
     "check_reusable",
     "earlier_touchdowns",
     "reuse_action",
+    "settings_differences",
 ]

@@ -44,6 +44,7 @@ from capgen.generation import (
     MotionSummary,
     Sampler,
     ShardsFailedError,
+    check_output_folders,
     check_reuse_sources,
     config_hash,
     default_featuriser,
@@ -168,9 +169,10 @@ def run(
             f"max_in_flight: {cfg.max_in_flight} is not >= 1; e.g. max_in_flight=4, or null "
             "for twice the cluster's CPUs"
         )
-    # a source to reuse is checked (read only) before anything: a bad one leaves no folder,
-    # no store and no run
+    # a source to reuse and the output folders are checked (read only) before anything: a
+    # bad one leaves no folder, no store and no run
     check_reuse_sources(settings, cfg.out, cfg.reuse, sampler, featuriser)
+    check_output_folders(settings, cfg.out, sampler, featuriser)
     uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path.cwd())
     experiment_id = ensure_experiment(uri, cfg.mlflow.experiment)
     mlflow.set_tracking_uri(uri)

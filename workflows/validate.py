@@ -15,6 +15,7 @@ config, which keeps every valid shard (see :func:`capgen.generation.generate`).
 from __future__ import annotations
 
 import contextlib
+import json
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -100,6 +101,7 @@ def _tracked_repair(
     try:
         with mlflow.start_run(experiment_id=experiment_id, run_name=run_name):
             mlflow.log_params({"out": cfg.out, "problems": len(problems)})
+            mlflow.log_params(repair_params(problems))
             mlflow.set_tag("capgen.repair", "true")
             mlflow.log_text("\n".join(str(p) for p in problems) + "\n", "problems.txt")
             summary = repair(
@@ -110,6 +112,38 @@ def _tracked_repair(
         if started:
             ray.shutdown()
     return summary
+
+
+def repair_params(problems: list[Problem]) -> dict[str, Any]:
+    """The generation config of each motion folder a repair touches, flattened as a
+    generation run logs it (``capgen``'s ``_params``: the robot by name), from its manifest's
+    ``generate_config``: the keys as they are when every folder has the same config (one
+    ``motion=all`` run), else prefixed ``<motion>.``. A folder whose manifest is unreadable
+    or has no config adds nothing (the repair itself says why)."""
+    configs: dict[str, dict[str, Any]] = {}
+    for folder in sorted({p.file.parent for p in problems}):
+        try:
+            plain = read_manifest(folder).get("generate_config")
+        except ShardError:
+            continue
+        if isinstance(plain, Mapping):
+            configs[folder.name] = _flat_config(plain)
+    distinct = {json.dumps(c, sort_keys=True, default=str) for c in configs.values()}
+    if len(distinct) == 1:
+        return next(iter(configs.values()))
+    return {f"{motion}.{k}": v for motion, config in configs.items() for k, v in config.items()}
+
+
+def _flat_config(plain: Mapping[str, Any]) -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in plain.items():
+        if key == "robot" and isinstance(value, Mapping):
+            value = value.get("name", "null")
+        if isinstance(value, Mapping):
+            flat.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            flat[key] = value
+    return {k: "null" if v is None else v for k, v in flat.items() if k != "out"}
 
 
 def _repair_locks(out: Path) -> contextlib.AbstractContextManager[None]:
