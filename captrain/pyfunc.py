@@ -34,6 +34,14 @@ SELF_CONTAINED_MODULES = ("captrain.errors", "captrain.model", "captrain.pyfunc"
 MODEL_REQUIREMENTS = ("mlflow", "cloudpickle", "torch", "numpy", "pandas")
 
 
+def public_pin(requirement: str) -> str:
+    """``requirement`` without a local version label (``torch==2.13.0+cpu`` ->
+    ``torch==2.13.0``): no index serves local versions, and ``==2.13.0`` still matches
+    ``2.13.0+cpu`` where a CPU wheel is on offer (PEP 440), as MLflow's own pins do."""
+    name, sep, version = requirement.partition("==")
+    return f"{name}{sep}{version.split('+', 1)[0]}" if sep else requirement
+
+
 class CapturabilityPyfunc(PythonModel):
     """``predict(DataFrame of the spec's feature columns) -> probability of capture``."""
 

@@ -43,6 +43,7 @@ from captrain.pyfunc import (
     MODEL_REQUIREMENTS,
     CapturabilityPyfunc,
     pickled_by_value,
+    public_pin,
 )
 
 CHAMPION = "champion"
@@ -95,12 +96,13 @@ def version_tags(
 
 def model_requirements() -> list[str]:
     """The pinned pip requirements of a logged model: :data:`captrain.pyfunc.MODEL_REQUIREMENTS`
-    at the versions installed here. Not this project: the wrapper's code is in the pickle
+    at the versions installed here, without local labels (:func:`captrain.pyfunc.public_pin`).
+    Not this project: the wrapper's code is in the pickle
     (:func:`captrain.pyfunc.pickled_by_value`), and ``capture-planner`` is on no index."""
     out = []
     for name in MODEL_REQUIREMENTS:
         try:
-            out.append(f"{name}=={importlib.metadata.version(name)}")
+            out.append(public_pin(f"{name}=={importlib.metadata.version(name)}"))
         except importlib.metadata.PackageNotFoundError:
             out.append(name)
     return out

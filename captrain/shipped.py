@@ -48,7 +48,7 @@ from mlflow.entities.model_registry import ModelVersion
 from capgen.capture.problem import MOTIONS
 from captrain.errors import FeatureSchemaError, ModelNotFoundError, ShippedModelError
 from captrain.inference import SHIPPED_RECORD, CapturabilityModel
-from captrain.pyfunc import write_python_model
+from captrain.pyfunc import public_pin, write_python_model
 from captrain.registry import (
     DATASET_HASH_TAGS,
     TAG_ACCURACY,
@@ -173,8 +173,9 @@ def make_self_contained(folder: Path) -> None:
     Rewrites ``python_model.pkl`` with the wrapper's code pickled by value
     (:func:`captrain.pyfunc.write_python_model`) and drops ``capture-planner`` (on no index)
     from ``requirements.txt`` and ``conda.yaml``, adding the ``cloudpickle`` that wrote the
-    pickle; the other pins (mlflow, torch, numpy, pandas) are kept as logged. The weights,
-    signature and metadata are not touched. For folders logged before the wrapper was
+    pickle; the other pins (mlflow, torch, numpy, pandas) are kept as logged, less any local
+    version label (``torch==2.13.0+cpu`` -> ``torch==2.13.0``: no index serves ``+cpu``).
+    The weights, signature and metadata are not touched. For folders logged before the wrapper was
     pickled by value; idempotent. Each file is written to a temporary name and renamed."""
     folder = Path(folder)
     if not (folder / "MLmodel").is_file():
@@ -199,13 +200,18 @@ def make_self_contained(folder: Path) -> None:
 
 
 def _model_pins(lines: list[str], cloudpickle_pin: str) -> list[str]:
-    """``lines`` of pip requirements without this project's, with ``cloudpickle_pin`` unless
-    a cloudpickle line is there."""
+    """``lines`` of pip requirements without this project's and without local version labels
+    (:func:`captrain.pyfunc.public_pin`), with ``cloudpickle_pin`` unless a cloudpickle line
+    is there."""
 
     def name(line: str) -> str:
         return re.split(r"[<>=!~\[; ]", line.strip(), maxsplit=1)[0].lower().replace("_", "-")
 
-    kept = [line for line in lines if line.strip() and name(line) != PROJECT_DISTRIBUTION]
+    kept = [
+        public_pin(line.strip())
+        for line in lines
+        if line.strip() and name(line) != PROJECT_DISTRIBUTION
+    ]
     if not any(name(line) == "cloudpickle" for line in kept):
         kept.insert(1 if kept and name(kept[0]) == "mlflow" else 0, cloudpickle_pin)
     return kept

@@ -96,6 +96,7 @@ def test_ship_writes_a_small_folder_with_metadata_that_plain_mlflow_loads(
     assert config["hidden"] == [16, 16] and config["learning_rate"] == 0.003
     assert config["mlflow"]["experiment"] == "captrain" and config["mlflow"]["run_name"] is None
     requirements = (folder / "requirements.txt").read_text().splitlines()
+    assert not any("+" in r for r in requirements)  # no index serves a local version
     assert {r.split("==")[0] for r in requirements} == {
         "mlflow",
         "cloudpickle",
@@ -162,7 +163,7 @@ def test_make_self_contained_mends_a_folder_whose_wrapper_was_pickled_by_name(
     assert (folder / "requirements.txt").read_text().splitlines() == [
         "mlflow==3.18.0",
         f"cloudpickle=={cloudpickle.__version__}",
-        "torch==2.13.0+cpu",
+        "torch==2.13.0",
         "numpy==2.4.6",
         "pandas==3.1.2",
     ]
