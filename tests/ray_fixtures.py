@@ -2,8 +2,9 @@
 stand-in sampler.
 
 Import the fixtures into a test module with ``from ray_fixtures import ...`` (pytest then
-finds them by name). The stand-in sampler exists only until :mod:`capgen.sampling` lands: it
-builds valid zero-step Talos problems (left sole at ``[0, 0.085, 0, 0, 0, 0]``, CoM above it,
+finds them by name). The stand-in sampler makes the generation tests fast (the real
+:mod:`capgen.sampling` and labeler run in ``test_default_sampler_all_motions``): it builds
+valid zero-step Talos problems (left sole at ``[0, 0.085, 0, 0, 0, 0]``, CoM above it,
 horizontal pushes up to ``m * 0.6`` kg m/s, ~30 ms a label, a mix of labels). It is pickled by
 value, so Ray workers never need to import this file.
 """

@@ -390,26 +390,34 @@ def test_a_killed_driver_is_resumed_with_only_the_missing_shards(
 
 _CLUSTER = """
 import json, sys
+import mlflow
 import ray
 from ray.cluster_utils import Cluster
-import ray_fixtures
-from capgen.generation import GenerationSettings, generate
-from capgen.robot import load_robot_config
+from workflows import generate as generate_cli
+from workflows.config import GenerateConfig, MlflowConfig, RayConfig
 
 cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
 cluster.add_node(num_cpus=1)
 cluster.wait_for_nodes()
-ray.init(address=cluster.address, log_to_driver=False)
 try:
+    ray.init(address=cluster.address, log_to_driver=False)
     nodes = sorted(n["NodeID"] for n in ray.nodes() if n["Alive"])
     ips = sorted({n["NodeManagerAddress"] for n in ray.nodes()})
-    settings = GenerationSettings("zero_step", 16, 2, load_robot_config("talos"), shard_size=4)
-    summary = generate([settings], sys.argv[1], sampler=ray_fixtures.standin_sampler(0.5),
-                       progress=False)
-    print(json.dumps({"nodes": nodes, "ips": ips, "address": cluster.address,
-                      "rows": summary.motions[0].rows}))
-finally:
     ray.shutdown()
+    # what `cap-generate ray.address=<head>` runs: the driver joins the cluster itself, with
+    # the real sampler and labeler, and tracks the run in MLflow
+    uri = "sqlite:///" + sys.argv[2]
+    cfg = GenerateConfig(motion="zero_step", samples=16, seed=2, shard_size=4, out=sys.argv[1],
+                         progress=False, ray=RayConfig(address=cluster.address),
+                         mlflow=MlflowConfig(tracking_uri=uri))
+    summary = generate_cli.run(cfg)
+    assert not ray.is_initialized()  # the run left the cluster it joined
+    (run,) = mlflow.MlflowClient(uri).search_runs(
+        [mlflow.MlflowClient(uri).get_experiment_by_name("capgen").experiment_id])
+    print(json.dumps({"nodes": nodes, "ips": ips, "address": cluster.address,
+                      "rows": summary.motions[0].rows, "run_status": run.info.status,
+                      "run_address": run.data.params["ray.address"]}))
+finally:
     cluster.shutdown()
 """
 
@@ -425,17 +433,18 @@ def test_generation_on_a_two_node_cluster(tmp_path: Path) -> None:
         "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
     }
     done = subprocess.run(
-        [sys.executable, str(script), str(out)],
+        [sys.executable, str(script), str(out), str(tmp_path / "mlflow.db")],
         env=env,
         capture_output=True,
         text=True,
-        timeout=240,
+        timeout=300,
     )
     assert done.returncode == 0, done.stderr[-4000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert len(result["nodes"]) == 2
     assert result["ips"] == ["127.0.0.1"] and result["address"].startswith("127.0.0.1:")
     assert result["rows"] == 16
+    assert result["run_status"] == "FINISHED" and result["run_address"] == result["address"]
     used = {s["node_id"] for s in read_manifest(out / "zero_step")["shards"]}
     assert used == set(result["nodes"])  # tasks ran on both nodes
     assert validate_dataset(out) == []
@@ -801,8 +810,7 @@ def test_a_motion_missing_from_a_motion_all_dataset_is_named(
 
 @pytest.mark.slow
 def test_default_sampler_all_motions(ray_session: str, tmp_path: Path) -> None:
-    """The real :mod:`capgen.sampling` end to end, once it exists."""
-    pytest.importorskip("capgen.sampling")
+    """The real :mod:`capgen.sampling` and labeler end to end, for the four motions."""
     cfg = _cli_config(tmp_path / "data", f"sqlite:///{tmp_path / 'mlflow.db'}")
     summary = generate_cli.run(replace(cfg, motion="all", samples=2, shard_size=2))
     assert [m.rows for m in summary.motions] == [2, 2, 2, 2]
