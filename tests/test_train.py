@@ -989,6 +989,17 @@ def test_hydra_multirun_gives_one_clean_run_per_job(
     assert sorted(r.data.params["model.hidden_units"] for r in children) == ["16", "8"]
     assert {r.data.params["learning_rate"] for r in children} == {"0.002"}
     assert all(r.info.status == "FINISHED" for r in runs)
+    # each job's runs say which job and overrides they are, so the UI tells them apart
+    assert sorted(r.info.run_name for r in parents) == [
+        "train-zero_step-job0",
+        "train-zero_step-job1",
+    ]
+    for r in runs:
+        units = r.data.params["model.hidden_units"]
+        assert r.data.tags[train_cli.TAG_JOB_NUM] == {"8": "0", "16": "1"}[units]
+        pairs = (o.split("=", 1) for o in r.data.tags[train_cli.TAG_OVERRIDES].split())
+        overrides = {k: v for k, v in pairs}
+        assert overrides["model.hidden_units"] == units and "train.lr" in overrides
 
 
 @pytest.mark.slow

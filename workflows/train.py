@@ -33,6 +33,8 @@ import hydra
 import mlflow
 import pandas as pd
 import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
 
@@ -139,8 +141,19 @@ def torch_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def run(cfg: TrainConfig) -> list[MotionOutcome]:
-    """Train every motion of ``cfg`` (see the module doc); paths should be absolute."""
+#: Run tags of a job of a Hydra sweep (:func:`hydra_job_tags`): its overrides, and its number.
+TAG_OVERRIDES = "hydra.overrides"
+TAG_JOB_NUM = "hydra.job.num"
+
+
+def run(cfg: TrainConfig, *, tags: Mapping[str, str] | None = None) -> list[MotionOutcome]:
+    """Train every motion of ``cfg`` (see the module doc); paths should be absolute.
+
+    ``tags`` go on the parent run and each motion's run (:func:`main` passes the Hydra job's,
+    :func:`hydra_job_tags`); with :data:`TAG_JOB_NUM` the parent run is named
+    ``train-<motion>-job<n>`` unless ``mlflow.run_name`` is set, so that the jobs of a sweep
+    are told apart in the MLflow UI."""
+    tags = dict(tags or {})
     cfg = cfg.resolved()  # model.hidden_units / train.lr into hidden / learning_rate
     motions = motions_of(cfg.motion)
     settings = settings_of(cfg)
@@ -165,16 +178,19 @@ def run(cfg: TrainConfig) -> list[MotionOutcome]:
     if mlflow.active_run() is not None:  # a run leaked by a caller would become our parent
         mlflow.end_run("KILLED")
     outcomes = []
+    parent_name = f"train-{cfg.motion}"
+    if TAG_JOB_NUM in tags:
+        parent_name += f"-job{tags[TAG_JOB_NUM]}"
     with (
         torch_threads(cfg.num_threads),
         mlflow.start_run(
-            experiment_id=experiment_id, run_name=cfg.mlflow.run_name or f"train-{cfg.motion}"
+            experiment_id=experiment_id, run_name=cfg.mlflow.run_name or parent_name, tags=tags
         ),
     ):
         mlflow.log_params(_params(cfg))
         for motion in motions:
             with mlflow.start_run(
-                experiment_id=experiment_id, run_name=f"train-{motion}", nested=True
+                experiment_id=experiment_id, run_name=f"train-{motion}", nested=True, tags=tags
             ) as child:
                 _log_datasets(cfg, data[motion], tests[motion])
                 outcome = _train_motion(cfg, settings, data[motion], tests[motion])
@@ -376,12 +392,23 @@ def absolute(cfg: TrainConfig, cwd: Path) -> TrainConfig:
     )
 
 
+def hydra_job_tags() -> dict[str, str]:
+    """The running Hydra job's command-line overrides (:data:`TAG_OVERRIDES`, space
+    separated) and, in a multirun, its job number (:data:`TAG_JOB_NUM`)."""
+    hydra_cfg = HydraConfig.get()
+    tags = {TAG_OVERRIDES: " ".join(hydra_cfg.overrides.task)}
+    if hydra_cfg.mode == RunMode.MULTIRUN:
+        tags[TAG_JOB_NUM] = str(hydra_cfg.job.num)
+    return tags
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
 def main(dict_cfg: DictConfig) -> None:
-    """Hydra entry point: config -> :class:`TrainConfig` -> :func:`run`."""
+    """Hydra entry point: config -> :class:`TrainConfig` -> :func:`run`, the runs tagged
+    with the job's overrides (:func:`hydra_job_tags`)."""
     cfg = OmegaConf.to_object(dict_cfg)
     assert isinstance(cfg, TrainConfig)
-    for o in run(absolute(cfg, Path(get_original_cwd()))):
+    for o in run(absolute(cfg, Path(get_original_cwd())), tags=hydra_job_tags()):
         t = o.result.test
         lo, hi = t.accuracy_ci
         print(
