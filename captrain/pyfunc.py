@@ -30,6 +30,11 @@ from captrain.model import CapturabilityClassifier, load_classifier
 ARTIFACT_KEY = "classifier"
 #: The modules whose code is pickled into ``python_model.pkl`` (:func:`pickled_by_value`).
 SELF_CONTAINED_MODULES = ("captrain.errors", "captrain.model", "captrain.pyfunc")
+#: How the ``classifier`` artifact holds the network (recorded in each model's MLmodel
+#: ``metadata.weights_format``): ``spec.json`` plus a ``torch.save`` of the ``state_dict``,
+#: loaded with ``weights_only=True``; neither a pickled module nor a ``torch.export`` graph
+#: (the ``pt2`` default of ``mlflow.pytorch``, which pins the example's batch size).
+WEIGHTS_FORMAT = "spec.json + torch state_dict (weights_only)"
 #: The distributions a model folder needs (its ``requirements.txt``): none of this project.
 MODEL_REQUIREMENTS = ("mlflow", "cloudpickle", "torch", "numpy", "pandas")
 

@@ -41,6 +41,7 @@ from captrain.model import CapturabilityClassifier, save_classifier
 from captrain.pyfunc import (
     ARTIFACT_KEY,
     MODEL_REQUIREMENTS,
+    WEIGHTS_FORMAT,
     CapturabilityPyfunc,
     pickled_by_value,
     public_pin,
@@ -145,6 +146,7 @@ def log_classifier(
                     "motion": classifier.spec.motion,
                     "feature_names": names,
                     "feature_schema_version": classifier.spec.feature_schema_version,
+                    "weights_format": WEIGHTS_FORMAT,
                 },
             )
     version = info.registered_model_version

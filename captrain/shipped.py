@@ -44,11 +44,12 @@ import yaml
 from mlflow import MlflowClient
 from mlflow.entities import Run
 from mlflow.entities.model_registry import ModelVersion
+from mlflow.models import Model
 
 from capgen.capture.problem import MOTIONS
 from captrain.errors import FeatureSchemaError, ModelNotFoundError, ShippedModelError
 from captrain.inference import SHIPPED_RECORD, CapturabilityModel
-from captrain.pyfunc import public_pin, write_python_model
+from captrain.pyfunc import WEIGHTS_FORMAT, public_pin, write_python_model
 from captrain.registry import (
     DATASET_HASH_TAGS,
     TAG_ACCURACY,
@@ -174,14 +175,21 @@ def make_self_contained(folder: Path) -> None:
     (:func:`captrain.pyfunc.write_python_model`) and drops ``capture-planner`` (on no index)
     from ``requirements.txt`` and ``conda.yaml``, adding the ``cloudpickle`` that wrote the
     pickle; the other pins (mlflow, torch, numpy, pandas) are kept as logged, less any local
-    version label (``torch==2.13.0+cpu`` -> ``torch==2.13.0``: no index serves ``+cpu``).
-    The weights, signature and metadata are not touched. For folders logged before the wrapper was
+    version label (``torch==2.13.0+cpu`` -> ``torch==2.13.0``: no index serves ``+cpu``),
+    and records ``weights_format`` (:data:`captrain.pyfunc.WEIGHTS_FORMAT`) in the MLmodel
+    metadata. The weights and signature are not touched. For folders logged before the wrapper was
     pickled by value; idempotent. Each file is written to a temporary name and renamed."""
     folder = Path(folder)
     if not (folder / "MLmodel").is_file():
         raise ShippedModelError(
             str(folder), "not an MLflow model folder (no MLmodel file)", _SHIP_FIX
         )
+    mlmodel = Model.load(str(folder / "MLmodel"))
+    if (mlmodel.metadata or {}).get("weights_format") != WEIGHTS_FORMAT:
+        mlmodel.metadata = {**(mlmodel.metadata or {}), "weights_format": WEIGHTS_FORMAT}
+        mlmodel_tmp = folder / ".MLmodel.tmp"
+        mlmodel.save(str(mlmodel_tmp))
+        mlmodel_tmp.replace(folder / "MLmodel")
     pickle_tmp = folder / ".python_model.pkl.tmp"
     write_python_model(pickle_tmp)
     pickle_tmp.replace(folder / "python_model.pkl")

@@ -24,7 +24,7 @@ from plain_client import run_plain_client
 
 from captrain.errors import ModelNotFoundError, ShippedModelError
 from captrain.inference import CapturabilityModel
-from captrain.pyfunc import CapturabilityPyfunc
+from captrain.pyfunc import WEIGHTS_FORMAT, CapturabilityPyfunc
 from captrain.registry import CHAMPION, TAG_ACCURACY, TAG_TEST_SHA, registered_name
 from captrain.shipped import METADATA_FILES, make_self_contained, read_shipped
 from workflows import register as register_cli
@@ -97,6 +97,8 @@ def test_ship_writes_a_small_folder_with_metadata_that_plain_mlflow_loads(
     assert config["mlflow"]["experiment"] == "captrain" and config["mlflow"]["run_name"] is None
     requirements = (folder / "requirements.txt").read_text().splitlines()
     assert not any("+" in r for r in requirements)  # no index serves a local version
+    metadata = yaml.safe_load((folder / "MLmodel").read_text())["metadata"]
+    assert metadata["weights_format"] == WEIGHTS_FORMAT
     assert {r.split("==")[0] for r in requirements} == {
         "mlflow",
         "cloudpickle",
@@ -149,6 +151,9 @@ def test_make_self_contained_mends_a_folder_whose_wrapper_was_pickled_by_name(
     conda["dependencies"][-1]["pip"] = pins.split()
     (folder / "conda.yaml").write_text(yaml.safe_dump(conda))
     weights = (folder / "artifacts" / "classifier" / "classifier.pt").read_bytes()
+    mlmodel = yaml.safe_load((folder / "MLmodel").read_text())
+    del mlmodel["metadata"]["weights_format"]  # not recorded before
+    (folder / "MLmodel").write_text(yaml.safe_dump(mlmodel))
     batch = json.dumps(BATCH.tolist())
 
     old = run_plain_client(_PLAIN_PREDICT, [str(folder), batch], tmp_path)
@@ -170,6 +175,9 @@ def test_make_self_contained_mends_a_folder_whose_wrapper_was_pickled_by_name(
     pip = yaml.safe_load((folder / "conda.yaml").read_text())["dependencies"][-1]["pip"]
     assert "capture-planner==0.1.0" not in pip and pip[1].startswith("cloudpickle==")
     assert (folder / "artifacts" / "classifier" / "classifier.pt").read_bytes() == weights
+    mended = yaml.safe_load((folder / "MLmodel").read_text())
+    assert mended["metadata"]["weights_format"] == WEIGHTS_FORMAT
+    assert mended["signature"] == mlmodel["signature"]
     assert not list(folder.glob(".*.tmp"))
     with pytest.raises(ShippedModelError, match="no MLmodel"):
         make_self_contained(tmp_path / "nowhere")
