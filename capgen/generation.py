@@ -971,15 +971,17 @@ def _refuse_foreign_manifest(
     ]
     if len(differences) > _DIFFERENCES_NAMED:
         named.append(f"and {len(differences) - _DIFFERENCES_NAMED} more")
-    why = (
-        "; ".join(named)
-        if named
-        else "the same settings, another sampler, feature layout or shard schema version"
-    )
+    if not isinstance(stored, Mapping):
+        why = "its manifest records no settings"
+    elif named:
+        why = "; ".join(named)
+    else:
+        why = "the same settings, another sampler, feature layout or shard schema version"
     raise GenerationError(
         f"{motion_dir} holds a dataset of another config ({why}; config "
         f"{str(manifest.get('config_hash'))[:12]}, this run's {digest[:12]}): resume it with "
-        "its settings, choose another 'out', or delete that folder"
+        "the settings of its _manifest.json (generate_config) and this code, choose another "
+        "'out', or delete that folder"
     )
 
 

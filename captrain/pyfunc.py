@@ -41,8 +41,9 @@ MODEL_REQUIREMENTS = ("mlflow", "cloudpickle", "torch", "numpy", "pandas")
 
 def public_pin(requirement: str) -> str:
     """``requirement`` without a local version label (``torch==2.13.0+cpu`` ->
-    ``torch==2.13.0``): no index serves local versions, and ``==2.13.0`` still matches
-    ``2.13.0+cpu`` where a CPU wheel is on offer (PEP 440), as MLflow's own pins do."""
+    ``torch==2.13.0``): PyPI serves no local versions (only the PyTorch index serves
+    ``+cpu``), and ``==2.13.0`` still matches ``2.13.0+cpu`` where that wheel is on offer
+    (PEP 440), as MLflow's own pins do; from PyPI alone it is the default (CUDA) build."""
     name, sep, version = requirement.partition("==")
     return f"{name}{sep}{version.split('+', 1)[0]}" if sep else requirement
 
@@ -66,15 +67,19 @@ class CapturabilityPyfunc(PythonModel):
 @contextlib.contextmanager
 def pickled_by_value() -> Iterator[None]:
     """While open, cloudpickle stores :data:`SELF_CONTAINED_MODULES`' code by value (module
-    doc); wrap ``mlflow.pyfunc.log_model`` in it. The registration is undone on exit."""
-    modules = [sys.modules[name] for name in SELF_CONTAINED_MODULES]
-    for module in modules:
-        cloudpickle.register_pickle_by_value(module)
+    doc); wrap ``mlflow.pyfunc.log_model`` in it. Only the modules it registered are
+    unregistered on exit, so it nests and keeps a caller's own registrations. A by-value
+    pickle holds bytecode: it loads on the CPython minor version that wrote it (the
+    ``python_version`` MLflow records in MLmodel)."""
+    registered = cloudpickle.list_registry_pickle_by_value()
+    added = [name for name in SELF_CONTAINED_MODULES if name not in registered]
+    for name in added:
+        cloudpickle.register_pickle_by_value(sys.modules[name])
     try:
         yield
     finally:
-        for module in modules:
-            cloudpickle.unregister_pickle_by_value(module)
+        for name in added:
+            cloudpickle.unregister_pickle_by_value(sys.modules[name])
 
 
 def write_python_model(path: Path) -> None:

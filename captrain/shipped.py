@@ -31,6 +31,7 @@ import json
 import math
 import re
 import shutil
+import sys
 import tempfile
 import uuid
 from collections.abc import Mapping
@@ -173,27 +174,46 @@ def make_self_contained(folder: Path) -> None:
 
     Rewrites ``python_model.pkl`` with the wrapper's code pickled by value
     (:func:`captrain.pyfunc.write_python_model`) and drops ``capture-planner`` (on no index)
-    from ``requirements.txt`` and ``conda.yaml``, adding the ``cloudpickle`` that wrote the
-    pickle; the other pins (mlflow, torch, numpy, pandas) are kept as logged, less any local
-    version label (``torch==2.13.0+cpu`` -> ``torch==2.13.0``: no index serves ``+cpu``),
-    and records ``weights_format`` (:data:`captrain.pyfunc.WEIGHTS_FORMAT`) in the MLmodel
-    metadata. The weights and signature are not touched. For folders logged before the wrapper was
-    pickled by value; idempotent. Each file is written to a temporary name and renamed."""
+    from ``requirements.txt`` and ``conda.yaml``, pinning the ``cloudpickle`` that wrote the
+    pickle (MLmodel's ``cloudpickle_version`` too); the other pins (mlflow, torch, numpy,
+    pandas) are kept as logged, less any local version label
+    (:func:`captrain.pyfunc.public_pin`: ``torch==2.13.0+cpu`` -> ``torch==2.13.0``), and
+    records ``weights_format`` (:data:`captrain.pyfunc.WEIGHTS_FORMAT`) in the MLmodel
+    metadata. The weights and signature are not touched. For folders logged before the
+    wrapper was pickled by value; idempotent. Each file is written to a temporary name and
+    renamed. A by-value pickle holds bytecode, so a folder whose ``python_version`` is of
+    another CPython minor version than this interpreter is refused (run it from a venv of
+    that version)."""
     folder = Path(folder)
     if not (folder / "MLmodel").is_file():
         raise ShippedModelError(
             str(folder), "not an MLflow model folder (no MLmodel file)", _SHIP_FIX
         )
     mlmodel = Model.load(str(folder / "MLmodel"))
-    if (mlmodel.metadata or {}).get("weights_format") != WEIGHTS_FORMAT:
-        mlmodel.metadata = {**(mlmodel.metadata or {}), "weights_format": WEIGHTS_FORMAT}
+    flavor = mlmodel.flavors.get("python_function", {})
+    logged_python = str(flavor.get("python_version", ""))
+    running = f"{sys.version_info.major}.{sys.version_info.minor}"
+    if logged_python.split(".")[:2] != running.split("."):
+        raise ShippedModelError(
+            str(folder),
+            f"its python_version is {logged_python or 'not recorded'}, this interpreter is "
+            f"{running}: a by-value pickle written here would not load there",
+            f"Run make_self_contained from a Python {logged_python or '<its version>'} venv",
+        )
+    version = importlib.metadata.version("cloudpickle")
+    metadata = mlmodel.metadata or {}
+    if metadata.get("weights_format") != WEIGHTS_FORMAT or flavor.get("cloudpickle_version") != (
+        version
+    ):
+        mlmodel.metadata = {**metadata, "weights_format": WEIGHTS_FORMAT}
+        flavor["cloudpickle_version"] = version
         mlmodel_tmp = folder / ".MLmodel.tmp"
         mlmodel.save(str(mlmodel_tmp))
         mlmodel_tmp.replace(folder / "MLmodel")
     pickle_tmp = folder / ".python_model.pkl.tmp"
     write_python_model(pickle_tmp)
     pickle_tmp.replace(folder / "python_model.pkl")
-    pin = f"cloudpickle=={importlib.metadata.version('cloudpickle')}"
+    pin = f"cloudpickle=={version}"
     requirements = folder / "requirements.txt"
     if requirements.is_file():
         lines = _model_pins(requirements.read_text().splitlines(), pin)
@@ -209,8 +229,8 @@ def make_self_contained(folder: Path) -> None:
 
 def _model_pins(lines: list[str], cloudpickle_pin: str) -> list[str]:
     """``lines`` of pip requirements without this project's and without local version labels
-    (:func:`captrain.pyfunc.public_pin`), with ``cloudpickle_pin`` unless a cloudpickle line
-    is there."""
+    (:func:`captrain.pyfunc.public_pin`), with ``cloudpickle_pin`` in place of any
+    cloudpickle line (after mlflow's, else first)."""
 
     def name(line: str) -> str:
         return re.split(r"[<>=!~\[; ]", line.strip(), maxsplit=1)[0].lower().replace("_", "-")
@@ -218,10 +238,9 @@ def _model_pins(lines: list[str], cloudpickle_pin: str) -> list[str]:
     kept = [
         public_pin(line.strip())
         for line in lines
-        if line.strip() and name(line) != PROJECT_DISTRIBUTION
+        if line.strip() and name(line) not in (PROJECT_DISTRIBUTION, "cloudpickle")
     ]
-    if not any(name(line) == "cloudpickle" for line in kept):
-        kept.insert(1 if kept and name(kept[0]) == "mlflow" else 0, cloudpickle_pin)
+    kept.insert(1 if kept and name(kept[0]) == "mlflow" else 0, cloudpickle_pin)
     return kept
 
 

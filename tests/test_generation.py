@@ -546,7 +546,7 @@ def test_cli_run_tracks_in_a_local_store_and_resumes(ray_session: str, tmp_path:
     with pytest.raises(GenerationError, match="another config") as refused:
         generate_cli.run(replace(cfg, seed=5, samples=30), sampler=standin_sampler())
     assert "seed=" in str(refused.value) and "samples=" in str(refused.value)
-    assert "resume it with its settings" in str(refused.value)
+    assert "resume it with the settings of its _manifest.json" in str(refused.value)
     assert len(mlflow.MlflowClient(uri).search_runs([experiment.experiment_id])) == runs_before
 
 

@@ -24,7 +24,13 @@ from plain_client import run_plain_client
 
 from captrain.errors import ModelNotFoundError, ShippedModelError
 from captrain.inference import CapturabilityModel
-from captrain.pyfunc import WEIGHTS_FORMAT, CapturabilityPyfunc
+from captrain.pyfunc import (
+    SELF_CONTAINED_MODULES,
+    WEIGHTS_FORMAT,
+    CapturabilityPyfunc,
+    pickled_by_value,
+    write_python_model,
+)
 from captrain.registry import CHAMPION, TAG_ACCURACY, TAG_TEST_SHA, registered_name
 from captrain.shipped import METADATA_FILES, make_self_contained, read_shipped
 from workflows import register as register_cli
@@ -144,7 +150,8 @@ def test_make_self_contained_mends_a_folder_whose_wrapper_was_pickled_by_name(
     with open(folder / "python_model.pkl", "wb") as f:
         cloudpickle.dump(CapturabilityPyfunc(), f)  # by name: what MLflow wrote before
     pins = (
-        "mlflow==3.18.0\ntorch==2.13.0+cpu\nnumpy==2.4.6\npandas==3.1.2\ncapture-planner==0.1.0\n"
+        "mlflow==3.18.0\ntorch==2.13.0+cpu\nnumpy==2.4.6\npandas==3.1.2\n"
+        "capture-planner==0.1.0\ncloudpickle==0.0.1\n"  # a stale pin is replaced
     )
     (folder / "requirements.txt").write_text(pins)
     conda = yaml.safe_load((folder / "conda.yaml").read_text())
@@ -181,6 +188,48 @@ def test_make_self_contained_mends_a_folder_whose_wrapper_was_pickled_by_name(
     assert not list(folder.glob(".*.tmp"))
     with pytest.raises(ShippedModelError, match="no MLmodel"):
         make_self_contained(tmp_path / "nowhere")
+    # bytecode in the pickle: a folder of another CPython minor version is refused, untouched
+    other = tmp_path / "other_python"
+    shutil.copytree(folder, other)
+    text = (other / "MLmodel").read_text()
+    (other / "MLmodel").write_text(text.replace("python_version: 3.", "python_version: 2."))
+    before = (other / "python_model.pkl").read_bytes()
+    with pytest.raises(ShippedModelError, match=r"python_version is 2\."):
+        make_self_contained(other)
+    assert (other / "python_model.pkl").read_bytes() == before
+
+
+def test_a_model_folder_without_a_classifier_artifact_is_refused(
+    models: Path, tmp_path: Path
+) -> None:
+    """The planner reads the ``classifier`` artifact and never unpickles: an MLflow folder
+    without one is not a capturability model, named."""
+    folder = tmp_path / "zero_step"
+    shutil.copytree(models / "zero_step", folder)
+    mlmodel = yaml.safe_load((folder / "MLmodel").read_text())
+    del mlmodel["flavors"]["python_function"]["artifacts"]
+    (folder / "MLmodel").write_text(yaml.safe_dump(mlmodel))
+    with pytest.raises(ModelNotFoundError, match=r"not a capturability model.*'classifier'"):
+        CapturabilityModel.load(str(folder))
+
+
+def test_pickled_by_value_nests_and_keeps_a_callers_registration(tmp_path: Path) -> None:
+    import captrain.errors
+
+    assert not cloudpickle.list_registry_pickle_by_value() & set(SELF_CONTAINED_MODULES)
+    cloudpickle.register_pickle_by_value(captrain.errors)  # the caller's own
+    try:
+        with pickled_by_value():
+            write_python_model(tmp_path / "inner.pkl")  # nested: registers nothing twice
+            assert set(SELF_CONTAINED_MODULES) <= cloudpickle.list_registry_pickle_by_value()
+        assert cloudpickle.list_registry_pickle_by_value() & set(SELF_CONTAINED_MODULES) == {
+            "captrain.errors"
+        }
+    finally:
+        cloudpickle.unregister_pickle_by_value(captrain.errors)
+    with pytest.raises(RuntimeError), pickled_by_value():
+        raise RuntimeError("log_model failed")
+    assert not cloudpickle.list_registry_pickle_by_value() & set(SELF_CONTAINED_MODULES)
 
 
 def test_reship_replaces_the_folder_and_a_failed_ship_keeps_the_old_one(

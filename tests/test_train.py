@@ -997,7 +997,7 @@ def test_hydra_multirun_gives_one_clean_run_per_job(
     for r in runs:
         units = r.data.params["model.hidden_units"]
         assert r.data.tags[train_cli.TAG_JOB_NUM] == {"8": "0", "16": "1"}[units]
-        pairs = (o.split("=", 1) for o in r.data.tags[train_cli.TAG_OVERRIDES].split())
+        pairs = (o.split("=", 1) for o in json.loads(r.data.tags[train_cli.TAG_OVERRIDES]))
         overrides = {k: v for k, v in pairs}
         assert overrides["model.hidden_units"] == units and "train.lr" in overrides
 

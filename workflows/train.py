@@ -393,10 +393,10 @@ def absolute(cfg: TrainConfig, cwd: Path) -> TrainConfig:
 
 
 def hydra_job_tags() -> dict[str, str]:
-    """The running Hydra job's command-line overrides (:data:`TAG_OVERRIDES`, space
-    separated) and, in a multirun, its job number (:data:`TAG_JOB_NUM`)."""
+    """The running Hydra job's command-line overrides (:data:`TAG_OVERRIDES`, a JSON list:
+    an override may hold spaces) and, in a multirun, its job number (:data:`TAG_JOB_NUM`)."""
     hydra_cfg = HydraConfig.get()
-    tags = {TAG_OVERRIDES: " ".join(hydra_cfg.overrides.task)}
+    tags = {TAG_OVERRIDES: json.dumps(list(hydra_cfg.overrides.task))}
     if hydra_cfg.mode == RunMode.MULTIRUN:
         tags[TAG_JOB_NUM] = str(hydra_cfg.job.num)
     return tags
