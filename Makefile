@@ -5,6 +5,10 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # CPU build on disk; a bare `torch` pulls a multi-GB CUDA build, so it goes in first.
 TORCH := torch==2.13.0
+# Where no CPU wheel is on offer to pip (this project's machines have one on disk), PyPI's
+# Linux wheel is the CUDA build: `make venv TORCH_INDEX=https://download.pytorch.org/whl/cpu`
+# takes the CPU build from PyTorch's own index instead (2.13.0+cpu satisfies the pin).
+TORCH_INDEX ?=
 
 .DEFAULT_GOAL := help
 .PHONY: help venv demo test lint bench constraints clean
@@ -19,7 +23,7 @@ $(PY):
 
 $(STAMP): pyproject.toml constraints.txt | $(PY)
 	$(PY) -m pip install --upgrade pip
-	$(PY) -m pip install -c constraints.txt $(TORCH)
+	$(PY) -m pip install -c constraints.txt $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) $(TORCH)
 	$(PY) -m pip install -c constraints.txt -e '.[dev]'
 	touch $@
 
