@@ -14,6 +14,18 @@ experiment: captrain      # runs register-shipped-<motion> log the folder as the
 accuracy_floor: 0.9       # [-] test accuracy needed to become champion (as cap-train)
 
 hydra:
+  help:                   # no "Configuration groups": conf/robot is not one of this app's
+    app_name: cap-register
+    header: "cap-register: register the shipped models/ folders into an MLflow registry"
+    template: |-
+      ${hydra.help.header}
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}
   job:
     chdir: false
   run:

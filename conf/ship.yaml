@@ -15,6 +15,18 @@ out: models               # <out>/<motion>/: MLflow model folder + metrics.json,
 tracking_uri: null        # null: sqlite:///<cwd>/mlruns/mlflow.db
 
 hydra:
+  help:                   # no "Configuration groups": conf/robot is not one of this app's
+    app_name: cap-ship
+    header: "cap-ship: copy registered classifiers into models/<motion>/"
+    template: |-
+      ${hydra.help.header}
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}
   job:
     chdir: false
   run:

@@ -51,9 +51,21 @@ train:
 mlflow:
   tracking_uri: null      # null: sqlite:///<cwd>/mlruns/mlflow.db; or http://server:5000
   experiment: captrain
-  run_name: null          # null: train-<motion>
+  run_name: null          # null: train-<motion> (train-<motion>-job<n> in a sweep)
 
 hydra:
+  help:                   # no "Configuration groups": conf/robot is not one of this app's
+    app_name: cap-train
+    header: "cap-train: train the capturability classifiers and register them in MLflow (README: Training the classifiers)"
+    template: |-
+      ${hydra.help.header}
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}
   job:
     chdir: false
   run:

@@ -19,6 +19,18 @@ mlflow:                   # a repair is tracked as a generation is (experiment c
   run_name: null          # null: repair-<folder name>
 
 hydra:
+  help:                   # no "Configuration groups": conf/robot is not one of this app's
+    app_name: cap-validate
+    header: "cap-validate: check every shard of a data set; repair=true regenerates the bad ones"
+    template: |-
+      ${hydra.help.header}
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}
   job:
     chdir: false
   run:
