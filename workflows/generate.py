@@ -271,10 +271,17 @@ def _plain_config(cfg: GenerateConfig) -> dict[str, Any]:
 def _params(cfg: GenerateConfig) -> dict[str, Any]:
     """Flattened config for MLflow parameters (the robot by name; its full config is in the
     manifests)."""
-    plain = asdict(cfg)
-    plain["robot"] = robot_config_of(cfg.robot).name
+    return flat_params({**asdict(cfg), "robot": robot_config_of(cfg.robot).name})
+
+
+def flat_params(plain: Mapping[str, Any]) -> dict[str, Any]:
+    """A generation config as plain data (``asdict``, or a manifest's ``generate_config``)
+    flattened one level for MLflow parameters: a robot mapping by its name, None as
+    ``"null"``."""
     flat: dict[str, Any] = {}
     for key, value in plain.items():
+        if key == "robot" and isinstance(value, Mapping):
+            value = value.get("name", "null")
         if isinstance(value, Mapping):
             flat.update({f"{key}.{k}": v for k, v in value.items()})
         else:

@@ -53,6 +53,7 @@ from workflows.generate import (
     connect_ray,
     default_tracking_uri,
     ensure_experiment,
+    flat_params,
     generation_settings,
     log_generation_summary,
 )
@@ -116,10 +117,10 @@ def _tracked_repair(
 
 def repair_params(problems: list[Problem]) -> dict[str, Any]:
     """The generation config of each motion folder a repair touches, flattened as a
-    generation run logs it (``capgen``'s ``_params``: the robot by name), from its manifest's
-    ``generate_config``: the keys as they are when every folder has the same config (one
-    ``motion=all`` run), else prefixed ``<motion>.``. A folder whose manifest is unreadable
-    or has no config adds nothing (the repair itself says why)."""
+    generation run logs it (:func:`workflows.generate.flat_params`, ``out`` left out), from
+    its manifest's ``generate_config``: the keys as they are when every folder has the same
+    config (one ``motion=all`` run), else prefixed ``<motion>.``. A folder whose manifest is
+    unreadable or has no config adds nothing (the repair itself says why)."""
     configs: dict[str, dict[str, Any]] = {}
     for folder in sorted({p.file.parent for p in problems}):
         try:
@@ -127,23 +128,11 @@ def repair_params(problems: list[Problem]) -> dict[str, Any]:
         except ShardError:
             continue
         if isinstance(plain, Mapping):
-            configs[folder.name] = _flat_config(plain)
+            configs[folder.name] = {k: v for k, v in flat_params(plain).items() if k != "out"}
     distinct = {json.dumps(c, sort_keys=True, default=str) for c in configs.values()}
     if len(distinct) == 1:
         return next(iter(configs.values()))
     return {f"{motion}.{k}": v for motion, config in configs.items() for k, v in config.items()}
-
-
-def _flat_config(plain: Mapping[str, Any]) -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in plain.items():
-        if key == "robot" and isinstance(value, Mapping):
-            value = value.get("name", "null")
-        if isinstance(value, Mapping):
-            flat.update({f"{key}.{k}": v for k, v in value.items()})
-        else:
-            flat[key] = value
-    return {k: "null" if v is None else v for k, v in flat.items() if k != "out"}
 
 
 def _repair_locks(out: Path) -> contextlib.AbstractContextManager[None]:
