@@ -1,7 +1,8 @@
 """Speed of the capturability classifier for the planner, on one core.
 
     .venv/bin/python benchmarks/inference.py --json [--hidden 128,128,128] [--ensemble 3]
-    .venv/bin/python benchmarks/inference.py --json --model models:/capturability-zero_step@champion
+    .venv/bin/python benchmarks/inference.py --json \
+        --model models:/capturability-zero_step@champion [--tracking-uri URI]
 
 Without ``--model`` a classifier of the shipped architecture (``--hidden``, default 3 x 256,
 one-step inputs, the auxiliary outputs of ``cap-train``'s defaults, ``--ensemble`` members)
@@ -12,7 +13,10 @@ over repeats, with ``torch.set_num_threads(1)``, of the planner's path
 (:class:`captrain.model.FrozenClassifier`, what ``CapturabilityModel.predict_proba`` runs);
 ``module_queries_per_s`` and ``module_batch_300_ms`` are the same batches through the
 ``nn.Module`` (``CapturabilityClassifier.predict_proba``), timed alternately with them, and
-``speedup_1024``, ``speedup_300`` their ratios.
+``speedup_1024``, ``speedup_300`` their ratios. With ``--model``, ``model`` says what was
+timed (:class:`captrain.inference.ResolvedModel`: registry version, local folder or the
+shipped fallback); a registry URI is read from ``--tracking-uri``, else as
+``CapturabilityModel.load`` reads it (``MLFLOW_TRACKING_URI``, else ``./mlruns/mlflow.db``).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from datetime import datetime, timezone
 
 import numpy as np
@@ -56,6 +61,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--model", default=None, help="registry URI or model folder")
+    parser.add_argument("--tracking-uri", default=None, help="registry of a --model URI")
     parser.add_argument("--hidden", default="256,256,256", help="widths without --model")
     parser.add_argument("--ensemble", type=int, default=1, help="members K without --model")
     parser.add_argument("--repeats", type=int, default=50)
@@ -67,8 +73,12 @@ def main() -> None:
     torch.set_num_threads(1)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    if args.tracking_uri and not args.model:
+        parser.error("--tracking-uri: only with a --model registry URI")
+    resolved: dict[str, str | None] | None = None
     if args.model:
-        model = CapturabilityModel.load(args.model)
+        model = CapturabilityModel.load(args.model, tracking_uri=args.tracking_uri)
+        resolved = asdict(model.resolved)
         predict, names = model.predict_proba, model.feature_names
         module_predict = model.classifier.predict_proba
         hidden, ensemble = "from model", model.classifier.spec.ensemble
@@ -100,6 +110,7 @@ def main() -> None:
     result = {
         "hidden": hidden,
         "ensemble": ensemble,
+        "model": resolved,
         "queries_per_s": round(1024 / t_big, 1),
         "batch_300_ms": round(t_small * 1e3, 4),
         "module_queries_per_s": round(1024 / m_big, 1),

@@ -30,18 +30,35 @@ class InvalidDatasetError(CaptrainError):
 class FeatureSchemaError(CaptrainError):
     """Feature columns or their schema version differ from :mod:`capgen.features`."""
 
-    def __init__(self, what: str, expected: object, actual: object) -> None:
+    #: What to do about a model whose inputs are not today's features.
+    RETRAIN = (
+        "Retrain the model on data of the current feature schema, or use the code version "
+        "the model was trained with."
+    )
+
+    def __init__(
+        self,
+        what: str,
+        expected: object,
+        actual: object,
+        reference: str = "capgen.features",
+        fix: str = RETRAIN,
+    ) -> None:
         self.expected = expected
         self.actual = actual
         super().__init__(
-            f"{what}: feature schema mismatch; expected {expected!r} "
-            f"(capgen.features), got {actual!r}. Retrain the model on data of the current "
-            "feature schema, or use the code version the model was trained with."
+            f"{what}: feature schema mismatch; expected {expected!r} ({reference}), got "
+            f"{actual!r}. {fix}"
         )
 
 
 class ModelNotFoundError(CaptrainError):
     """No model at a registry URI or local path, and no shipped fallback."""
+
+
+class RegistryUnavailableError(CaptrainError):
+    """The model registry could not be read (a server down, a wrong tracking URI): a load
+    by registry URI stops instead of falling back to another model."""
 
 
 class ShippedModelError(CaptrainError):

@@ -2,11 +2,17 @@
 
 :meth:`CapturabilityModel.load` takes a registry URI (``models:/capturability-zero_step@champion``
 or ``models:/capturability-zero_step/3``) or a local path (an MLflow model folder, or a
-folder of :func:`captrain.model.save_classifier`). When the registry has no such model or
-alias it falls back to the shipped copy ``<shipped_dir>/<motion>`` (the motion of the name
-``capturability-<motion>``; default folder: the repository's ``models/``, written by
-``cap-ship``, see ``models/README.md``). The loaded model's feature names and feature schema
-version must equal those of :mod:`capgen.features` (else
+folder of :func:`captrain.model.save_classifier`). The registry is ``tracking_uri``, else
+``MLFLOW_TRACKING_URI``, else the store every ``cap-*`` command defaults to
+(:func:`capgen.tracking.default_tracking_uri`: ``./mlruns/mlflow.db``), so a model trained with
+the defaults is found with the defaults. When the registry has no such registered model, or
+no version under the alias, the load falls back (with a warning that names the registry) to
+the shipped copy ``<shipped_dir>/<motion>`` (the motion of the name ``capturability-<motion>``;
+default folder: the repository's ``models/``, written by ``cap-ship``, see
+``models/README.md``). A registry that cannot be read (a server down, a wrong URI) or a
+numbered version that does not exist is an error, never the fallback: either would hand
+the planner another model than the one asked for. The loaded model's feature names and
+feature schema version must equal those of :mod:`capgen.features` (else
 :class:`~captrain.errors.FeatureSchemaError`), and :attr:`CapturabilityModel.resolved`
 records what was loaded: for a folder with a ``registered.json`` (a shipped copy), the
 registered name, version and run it was shipped from.
@@ -15,6 +21,8 @@ registered name, version and run it was shipped from.
 from __future__ import annotations
 
 import json
+import logging
+import os
 import re
 import tempfile
 from dataclasses import dataclass
@@ -29,10 +37,13 @@ from mlflow.models import Model
 
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
-from captrain.errors import FeatureSchemaError, ModelNotFoundError
+from capgen.tracking import default_tracking_uri, sqlite_path
+from captrain.errors import FeatureSchemaError, ModelNotFoundError, RegistryUnavailableError
 from captrain.model import SPEC_FILE, CapturabilityClassifier, FrozenClassifier, load_classifier
 from captrain.pyfunc import ARTIFACT_KEY
 from captrain.registry import motion_of_registered
+
+_LOG = logging.getLogger(__name__)
 
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "models"
 #: The file of a shipped folder that says where it was shipped from (written by ``cap-ship``).
@@ -106,18 +117,16 @@ class CapturabilityModel:
                 )
             return cls(_load_folder(Path(text)), _resolved_folder(text, "local", Path(text)))
         name = match["name"]
-        resolved = _resolve(text, name, match["alias"], match["version"], tracking_uri)
+        uri = resolve_tracking_uri(tracking_uri)
+        resolved = _resolve(text, name, match["alias"], match["version"], uri)
         if resolved is None:
             if not fallback:
-                raise ModelNotFoundError(
-                    f"{text}: not in the registry at {tracking_uri or mlflow.get_tracking_uri()}"
-                )
+                raise ModelNotFoundError(f"{text}: not in the registry at {uri}")
             motion = motion_of_registered(name)
             shipped = Path(shipped_dir) / motion
             if not shipped.is_dir():
                 raise ModelNotFoundError(
-                    f"{text}: not in the registry at {tracking_uri or mlflow.get_tracking_uri()} "
-                    f"and no shipped model at {shipped}"
+                    f"{text}: not in the registry at {uri} and no shipped model at {shipped}"
                 )
             model = cls(_load_folder(shipped), _resolved_folder(text, "shipped", shipped, name))
             if model.motion != motion:
@@ -125,31 +134,79 @@ class CapturabilityModel:
                     f"{text}: the shipped model at {shipped} is a {model.motion} model, not "
                     f"{motion}; ship the right one with `cap-ship motion={motion}`"
                 )
+            _LOG.warning(
+                "%s: not in the registry at %s; loaded the shipped model %s (version %s) "
+                "instead (pass tracking_uri= or set MLFLOW_TRACKING_URI for another registry)",
+                text,
+                uri,
+                shipped,
+                model.resolved.version,
+            )
             return model
-        client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
+        client = MlflowClient(tracking_uri=uri, registry_uri=uri)
         source = client.get_model_version_download_uri(name, str(resolved.version))
         with tempfile.TemporaryDirectory(prefix="capturability-") as tmp:
             local = mlflow.artifacts.download_artifacts(
-                artifact_uri=source, dst_path=tmp, tracking_uri=tracking_uri
+                artifact_uri=source, dst_path=tmp, tracking_uri=uri
             )
             classifier = _load_folder(Path(local))
         return cls(classifier, resolved)
 
 
+def resolve_tracking_uri(tracking_uri: str | None) -> str:
+    """The registry a load reads: ``tracking_uri``, else ``MLFLOW_TRACKING_URI``, else the
+    default store of the ``cap-*`` commands under the current folder."""
+    return tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or default_tracking_uri(Path.cwd())
+
+
 def _resolve(
-    requested: str, name: str, alias: str | None, version: str | None, tracking_uri: str | None
+    requested: str, name: str, alias: str | None, version: str | None, tracking_uri: str
 ) -> ResolvedModel | None:
-    """The registry version a URI stands for, or None when the registry has none."""
+    """The registry version a URI stands for; None when the registry has no such registered
+    model or nothing under the alias (the fallback's cases). A SQLite store that does not
+    exist has none and is not created."""
+    db = sqlite_path(tracking_uri)
+    if db is not None and not db.is_file():
+        return None
     client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
+    try:
+        client.get_registered_model(name)
+    except MlflowException as e:
+        if e.error_code == "RESOURCE_DOES_NOT_EXIST":
+            return None
+        raise _unavailable(requested, tracking_uri, e) from e
     try:
         if alias is not None:
             mv = client.get_model_version_by_alias(name, alias)
         else:
             mv = client.get_model_version(name, str(version))
-    except MlflowException:
-        return None
+    except MlflowException as e:
+        if alias is not None and e.error_code in {
+            "INVALID_PARAMETER_VALUE",
+            "RESOURCE_DOES_NOT_EXIST",
+        }:
+            return None
+        if alias is None and e.error_code == "RESOURCE_DOES_NOT_EXIST":
+            have = sorted(
+                (int(v.version) for v in client.search_model_versions(f"name='{name}'")),
+            )
+            raise ModelNotFoundError(
+                f"{requested}: {name} has no version {version} in the registry at "
+                f"{tracking_uri} (versions: {', '.join(map(str, have)) or 'none'})"
+            ) from e
+        raise _unavailable(requested, tracking_uri, e) from e
     location = f"models:/{name}/{mv.version}"
     return ResolvedModel(requested, "registry", location, name, str(mv.version), mv.run_id)
+
+
+def _unavailable(requested: str, tracking_uri: str, error: MlflowException) -> Exception:
+    """The error of a registry that could not be read (not the fallback's case)."""
+    first = str(error).splitlines()[0] if str(error) else type(error).__name__
+    return RegistryUnavailableError(
+        f"{requested}: the registry at {tracking_uri} could not be read ({first}); start "
+        "the tracking server or fix tracking_uri / MLFLOW_TRACKING_URI, or load a model "
+        "folder (e.g. models/zero_step) by path"
+    )
 
 
 def _resolved_folder(
@@ -199,10 +256,16 @@ def _load_folder(folder: Path) -> CapturabilityClassifier:
             f"'{ARTIFACT_KEY}' artifact with a {SPEC_FILE}); log it with cap-train"
         )
     classifier = load_classifier(folder / path)
+    check_feature_schema(classifier, str(folder / path / SPEC_FILE))
     signature = model.get_input_schema()
     if signature is not None and tuple(signature.input_names()) != classifier.spec.feature_names:
         raise FeatureSchemaError(
-            f"{folder} signature", classifier.spec.feature_names, signature.input_names()
+            f"{folder} MLmodel signature",
+            list(classifier.spec.feature_names),
+            signature.input_names(),
+            reference=f"the network's {path}/{SPEC_FILE}",
+            fix="The folder's MLmodel and its network disagree (edited, or assembled from two "
+            "models): log the model again with cap-train, or cap-ship it from the registry.",
         )
     return classifier
 

@@ -26,6 +26,7 @@ folder beside it, then renamed over the old one (which is kept until then).
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
 import json
 import math
@@ -338,6 +339,26 @@ def read_shipped(folder: Path) -> ShippedModel:
         params={str(k): str(v) for k, v in params.items()} if isinstance(params, dict) else {},
         registered=registered if isinstance(registered, dict) else {},
     )
+
+
+#: Version tag of a registered shipped folder: :func:`files_sha256` of the folder.
+TAG_FILES_SHA = "shipped.files_sha256"
+
+
+def files_sha256(folder: Path) -> str:
+    """SHA-256 of a model folder's files (their relative paths and bytes, in sorted order),
+    leaving out ``registered.json`` and hidden files: what ``cap-register`` copies into the
+    artifact store, so that registering the same folder twice is seen to be the same."""
+    digest = hashlib.sha256()
+    for path in sorted(p for p in Path(folder).rglob("*") if p.is_file()):
+        relative = path.relative_to(folder)
+        if relative.as_posix() == REGISTERED_FILE or any(
+            part.startswith(".") for part in relative.parts
+        ):
+            continue
+        digest.update(relative.as_posix().encode() + b"\0")
+        digest.update(hashlib.sha256(path.read_bytes()).digest())
+    return digest.hexdigest()
 
 
 def shipped_folders(path: Path) -> list[Path]:

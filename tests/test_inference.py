@@ -19,7 +19,7 @@ from model_fixtures import train_small_champion
 
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
-from captrain.errors import FeatureSchemaError, ModelNotFoundError
+from captrain.errors import FeatureSchemaError, ModelNotFoundError, RegistryUnavailableError
 from captrain.inference import CapturabilityModel
 from captrain.model import CapturabilityClassifier, save_classifier
 from workflows import ship as ship_cli
@@ -122,3 +122,77 @@ def test_feature_schema_mismatch_is_a_clear_error(store: tuple[str, Path], tmp_p
     save_classifier(renamed, tmp_path / "renamed")
     with pytest.raises(FeatureSchemaError, match="feature names: feature schema mismatch"):
         CapturabilityModel.load(tmp_path / "renamed")
+
+
+def test_the_default_registry_is_the_store_the_commands_default_to(
+    store: tuple[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``cap-train`` with no ``mlflow.tracking_uri`` writes ``./mlruns/mlflow.db``; a load with
+    no ``tracking_uri`` reads that store (not MLflow's own default), else MLFLOW_TRACKING_URI."""
+    uri, _ = store
+    (tmp_path / "mlruns").mkdir()
+    shutil.copy(uri.removeprefix("sqlite:///"), tmp_path / "mlruns" / "mlflow.db")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    model = CapturabilityModel.load(URI, shipped_dir=tmp_path / "no-models")
+    assert (model.resolved.source, model.resolved.version) == ("registry", "1")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mlruns"]  # no ./mlflow.db made
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'elsewhere.db'}")
+    with pytest.raises(ModelNotFoundError, match=r"elsewhere\.db and no shipped model"):
+        CapturabilityModel.load(URI, shipped_dir=tmp_path / "no-models")
+    assert not (tmp_path / "elsewhere.db").exists()  # a store that is not there stays so
+
+
+def test_a_fallback_is_logged_and_only_for_a_registry_without_the_model(
+    store: tuple[str, Path],
+    empty_store: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    uri, _ = store
+    ship_cli.run(ShipConfig(out=str(tmp_path / "models"), tracking_uri=uri))
+    with caplog.at_level("WARNING", logger="captrain.inference"):
+        fallback = CapturabilityModel.load(
+            URI, tracking_uri=empty_store, shipped_dir=tmp_path / "models"
+        )
+    assert fallback.resolved.source == "shipped"
+    assert f"not in the registry at {empty_store}; loaded the shipped model" in caplog.text
+    # A numbered version the registry lacks is an error, not another model.
+    with pytest.raises(ModelNotFoundError, match=r"has no version 99 .*\(versions: 1\)"):
+        CapturabilityModel.load(
+            "models:/capturability-zero_step/99", tracking_uri=uri, shipped_dir=tmp_path / "models"
+        )
+    # A registry that cannot be read (nothing listens on port 9) is an error, not the
+    # shipped model.
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_TIMEOUT", "5")
+    with pytest.raises(RegistryUnavailableError, match=r"127\.0\.0\.1:9 could not be read"):
+        CapturabilityModel.load(
+            URI, tracking_uri="http://127.0.0.1:9", shipped_dir=tmp_path / "models"
+        )
+
+
+def test_a_folder_whose_signature_and_network_disagree_is_named_as_such(
+    store: tuple[str, Path], tmp_path: Path
+) -> None:
+    uri, _ = store
+    (shipped,) = ship_cli.run(ShipConfig(out=str(tmp_path / "models"), tracking_uri=uri))
+    good = list(feature_names(CaptureMotion.ZERO_STEP))
+    spec_edited = tmp_path / "spec" / "zero_step"
+    shutil.copytree(shipped.folder, spec_edited)
+    spec_file = spec_edited / "artifacts" / "classifier" / "spec.json"
+    spec_file.write_text(spec_file.read_text().replace(f'"{good[2]}"', '"com_x"'))
+    with pytest.raises(FeatureSchemaError) as info:
+        CapturabilityModel.load(spec_edited)
+    text = str(info.value)  # the network's names against capgen.features, that side first
+    assert "spec.json feature names" in text and "(capgen.features), got" in text
+    assert text.index(repr(good[2])) < text.index("(capgen.features)") < text.index("'com_x'")
+    signature_edited = tmp_path / "signature" / "zero_step"
+    shutil.copytree(shipped.folder, signature_edited)
+    mlmodel = signature_edited / "MLmodel"
+    mlmodel.write_text(mlmodel.read_text().replace(good[2], "com_x"))
+    with pytest.raises(FeatureSchemaError, match="MLmodel signature") as info:
+        CapturabilityModel.load(signature_edited)
+    assert "(the network's artifacts/classifier/spec.json)" in str(info.value)
+    assert "MLmodel and its network disagree" in str(info.value)

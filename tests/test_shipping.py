@@ -280,25 +280,56 @@ def test_register_into_a_fresh_store_tags_and_crowns_then_the_rule_decides_again
     local = CapturabilityModel.load(models / "zero_step")
     assert np.allclose(model.predict_proba(BATCH), local.predict_proba(BATCH))
 
-    # The same folder again: a new version with the same accuracy on the same test set, and
-    # the rule ("at least the champion's") moves the alias to it.
-    (second,) = register_cli.run(RegisterConfig(models=str(models / "zero_step"), tracking_uri=uri))
-    assert second.version == "2" and second.promotion.promoted
+    # The same folder again (alone or with models/): the registry holds these files, so
+    # nothing is registered, no run is logged and the alias stays.
+    runs = len(client.search_runs([run.info.experiment_id]))
+    for again in (models / "zero_step", models):
+        (same,) = register_cli.run(RegisterConfig(models=str(again), tracking_uri=uri))
+        assert same.already and (same.version, same.run_id) == ("1", first.run_id)
+        assert same.promotion.promoted and "already registered as v1" in same.promotion.reason
+    assert len(client.search_model_versions(f"name='{NAME}'")) == 1
+    assert len(client.search_runs([run.info.experiment_id])) == runs
+    assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == "1"
+
+    # Another folder with the same accuracy on the same test set: a new version, and the
+    # rule ("at least the champion's") moves the alias to it.
+    other = _copy_with_params(models, tmp_path / "other", note="retrained")
+    (second,) = register_cli.run(RegisterConfig(models=str(other), tracking_uri=uri))
+    assert second.version == "2" and second.promotion.promoted and not second.already
     assert "at least champion v1" in second.promotion.reason
     assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == "2"
     # A floor above its accuracy: registered, but the champion stays.
+    third_folder = _copy_with_params(models, tmp_path / "third", note="third")
     (third,) = register_cli.run(
-        RegisterConfig(models=str(models), tracking_uri=uri, accuracy_floor=1.01)
+        RegisterConfig(models=str(third_folder), tracking_uri=uri, accuracy_floor=1.0)
     )
+    assert first.shipped.test_accuracy < 1.0
     assert third.version == "3" and not third.promotion.promoted
     assert "below the floor" in third.promotion.reason
     assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == "2"
+    # A floor that is no fraction is refused before anything is registered.
+    for floor in (90.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match=r"accuracy_floor: .* not a fraction in \[0, 1\]"):
+            register_cli.run(
+                RegisterConfig(models=str(other), tracking_uri=uri, accuracy_floor=floor)
+            )
+    assert len(client.search_model_versions(f"name='{NAME}'")) == 3
 
     # Round trip: shipping from this registry gives back the same metrics and hashes.
     (again,) = ship_cli.run(ShipConfig(out=str(tmp_path / "again"), tracking_uri=uri))
     assert again.metrics == pytest.approx(first.shipped.metrics)
     assert again.dataset == first.shipped.dataset
     assert again.registered["version"] == "2"
+
+
+def _copy_with_params(models: Path, out: Path, **extra: str) -> Path:
+    """A copy of ``models/zero_step`` whose ``params.json`` has ``extra`` too: another
+    folder (other files) holding a model of the same accuracy on the same test set."""
+    folder = out / "zero_step"
+    shutil.copytree(models / "zero_step", folder)
+    params = json.loads((folder / "params.json").read_text())
+    (folder / "params.json").write_text(json.dumps(params | extra))
+    return folder
 
 
 def test_bad_folders_are_refused_naming_the_folder_and_the_fix(
@@ -362,10 +393,15 @@ def test_cap_register_main_positional_and_override_forms(
     printed = capsys.readouterr().out
     assert f"as {NAME} v1" in printed and "champion: test accuracy" in printed
     monkeypatch.setattr("sys.argv", ["cap-register", f"models={models}", f"tracking_uri={uri}"])
-    register_cli.main()
-    assert f"as {NAME} v2" in capsys.readouterr().out
+    register_cli.main()  # the same folder, the override form: already there
+    assert "already registered as v1" in capsys.readouterr().out
     client = MlflowClient(uri, uri)
-    assert len(client.search_model_versions(f"name='{NAME}'")) == 2
+    assert len(client.search_model_versions(f"name='{NAME}'")) == 1
+    monkeypatch.setattr("sys.argv", ["cap-register", str(models), "accuracy_floor=90"])
+    with pytest.raises(SystemExit) as exit_info:
+        register_cli.main()
+    assert exit_info.value.code == 1
+    assert "accuracy_floor: 90.0 is not a fraction" in capsys.readouterr().err
     monkeypatch.setattr("sys.argv", ["cap-register", str(tmp_path / "nowhere")])
     with pytest.raises(SystemExit) as exit_info:
         register_cli.main()

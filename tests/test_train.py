@@ -875,7 +875,7 @@ def test_champion_that_cannot_be_scored_is_not_comparable(
     assert score("1") == pytest.approx(
         float(client.get_model_version(name, "1").tags["test_accuracy"])
     )
-    with pytest.raises(CaptrainError, match="not in the registry"):
+    with pytest.raises(CaptrainError, match="has no version 99 in the registry"):
         score("99")
 
     # A NaN accuracy never passes the floor; the champion itself is not promoted again.

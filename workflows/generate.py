@@ -54,6 +54,7 @@ from capgen.generation import (
 )
 from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.shards import MANIFEST_NAME, file_sha256
+from capgen.tracking import default_tracking_uri
 from workflows.config import CONF_DIR, GenerateConfig, RayConfig, robot_config_of
 
 
@@ -96,12 +97,6 @@ def absolute_tracking_uri(uri: str | None, cwd: Path) -> str:
     if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
         uri = f"sqlite:///{(cwd / uri.removeprefix('sqlite:///')).resolve()}"
     return uri
-
-
-def default_tracking_uri(cwd: Path) -> str:
-    """``sqlite:///<cwd>/mlruns/mlflow.db``, absolute (a relative SQLite URI means another
-    store in every folder the command is started from)."""
-    return f"sqlite:///{(cwd / 'mlruns' / 'mlflow.db').resolve()}"
 
 
 def ensure_experiment(tracking_uri: str, name: str) -> str:

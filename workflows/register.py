@@ -17,7 +17,10 @@ version's source is in the artifact store, not a local path), the model is regis
 data here to score a champion on, so a champion scored on another test set (or a folder whose
 ``test_set_sha256`` is the older shard-file hash, like the ``models/zero_step`` shipped before
 ``test_content_sha256`` existed) is "not comparable" and the alias stays; ``cap-train`` scores
-such a champion again on its own test set.
+such a champion again on its own test set. A folder whose files a version of its name already
+holds (version tag ``shipped.files_sha256``, :func:`captrain.shipped.files_sha256`) is not
+registered again: running the command twice changes nothing. ``accuracy_floor`` must be a
+fraction in [0, 1], as for ``cap-train``.
 
 The inverse, registry -> ``models/``, is ``cap-ship``.
 """
@@ -36,19 +39,24 @@ import hydra
 import mlflow
 from hydra.utils import get_original_cwd
 from mlflow import MlflowClient
+from mlflow.entities.model_registry import ModelVersion
+from mlflow.exceptions import MlflowException
 from omegaconf import DictConfig, OmegaConf
 
 from captrain.errors import ShippedModelError
-from captrain.registry import PromotionDecision, promote_if_better
+from captrain.registry import CHAMPION, PromotionDecision, promote_if_better
 from captrain.shipped import (
     REGISTERED_FILE,
+    TAG_FILES_SHA,
     ShippedModel,
+    files_sha256,
     read_shipped,
     redact_uri,
     shipped_folders,
 )
 from workflows.config import CONF_DIR, RegisterConfig
 from workflows.generate import absolute_tracking_uri, default_tracking_uri, ensure_experiment
+from workflows.train import check_floor
 
 #: Hydra options followed by a value (``--config-name train``): that value is no folder.
 _VALUE_OPTIONS = frozenset(
@@ -62,17 +70,21 @@ _PLAIN_VALUE = re.compile(r"^[A-Za-z0-9_./:@+~-]+$")
 
 @dataclass(frozen=True)
 class Registration:
-    """One registered folder: its version, the run that logged it and the champion decision."""
+    """One registered folder: its version, the run that logged it and the champion decision.
+    ``already`` is True when the registry held these files already (:func:`files_sha256`):
+    nothing was registered, ``version`` and ``run_id`` are those of the earlier version."""
 
     shipped: ShippedModel
     name: str
     version: str
     run_id: str
     promotion: PromotionDecision
+    already: bool = False
 
 
 def run(cfg: RegisterConfig) -> list[Registration]:
     """Register every folder of ``cfg.models`` (module doc); paths should be absolute."""
+    check_floor(cfg.accuracy_floor)
     uri = cfg.tracking_uri or default_tracking_uri(Path.cwd())
     folders = shipped_folders(Path(cfg.models))
     shipped = [read_shipped(f) for f in folders]  # all checked before any registration
@@ -95,9 +107,14 @@ def run(cfg: RegisterConfig) -> list[Registration]:
 def _register(
     shipped: ShippedModel, experiment_id: str, client: MlflowClient, floor: float
 ) -> Registration:
-    """One folder: a run that logs it, a registered version with tags, the champion rule."""
+    """One folder: a run that logs it, a registered version with tags, the champion rule;
+    nothing when a version of ``name`` holds the same files (:func:`_same_files`)."""
     name = shipped.name
     source = shipped.registered
+    digest = files_sha256(shipped.folder)
+    earlier = _same_files(client, name, digest)
+    if earlier is not None:
+        return _already(shipped, client, earlier)
     with mlflow.start_run(
         experiment_id=experiment_id, run_name=f"register-shipped-{shipped.motion}"
     ) as active:
@@ -117,7 +134,7 @@ def _register(
             )
             mlflow.log_artifacts(str(files), artifact_path="model")
         version = mlflow.register_model(
-            f"runs:/{run_id}/model", name, tags=shipped.version_tags()
+            f"runs:/{run_id}/model", name, tags=shipped.version_tags() | {TAG_FILES_SHA: digest}
         ).version
         promotion = promote_if_better(
             client,
@@ -136,6 +153,37 @@ def _register(
             }
         )
     return Registration(shipped, name, str(version), run_id, promotion)
+
+
+def _same_files(client: MlflowClient, name: str, digest: str) -> ModelVersion | None:
+    """The earliest version of ``name`` registered from a folder with these files, if any."""
+    try:
+        versions = client.search_model_versions(f"name='{name}'")
+    except MlflowException:
+        return None
+    same = [v for v in versions if (v.tags or {}).get(TAG_FILES_SHA) == digest]
+    return min(same, key=lambda v: int(v.version)) if same else None
+
+
+def _already(shipped: ShippedModel, client: MlflowClient, mv: ModelVersion) -> Registration:
+    """The registration of a folder the registry holds already: no run, no version, the
+    alias left where it is, and a reason that says so."""
+    champion: str | None
+    try:
+        champion = str(client.get_model_version_by_alias(shipped.name, CHAMPION).version)
+    except MlflowException:
+        champion = None
+    here = (
+        "it is the champion"
+        if champion == str(mv.version)
+        else (f"the champion is v{champion}" if champion else "there is no champion")
+    )
+    reason = (
+        f"already registered as v{mv.version} (the same files, {TAG_FILES_SHA} "
+        f"{(mv.tags or {})[TAG_FILES_SHA][:12]}): nothing registered, the alias unchanged; {here}"
+    )
+    decision = PromotionDecision(champion == str(mv.version), reason, champion)
+    return Registration(shipped, shipped.name, str(mv.version), mv.run_id or "", decision, True)
 
 
 #: ``registered.json`` keys copied to the registering run as ``shipped.<key>`` tags.
@@ -190,10 +238,13 @@ def _main(dict_cfg: DictConfig) -> None:
     models = str((cwd / cfg.models).resolve())
     try:
         registrations = run(replace(cfg, models=models, tracking_uri=uri))
-    except ShippedModelError as e:
+    except (ShippedModelError, ValueError) as e:
         print(f"cap-register: nothing registered: {e}", file=sys.stderr)
         sys.exit(1)
     for r in registrations:
+        if r.already:
+            print(f"{r.shipped.folder}: {r.promotion.reason} ({redact_uri(uri)})")
+            continue
         verdict = "champion" if r.promotion.promoted else "not champion"
         print(
             f"registered {r.shipped.folder} as {r.name} v{r.version} (run {r.run_id}, test "

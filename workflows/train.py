@@ -115,15 +115,21 @@ def settings_of(cfg: TrainConfig) -> TrainSettings:
     )
 
 
+def check_floor(accuracy_floor: float) -> None:
+    """Refuse a champion floor that is not a fraction (``90`` for 90 %, a negative, NaN):
+    used by ``cap-train`` and ``cap-register``, whose rule compares it with an accuracy."""
+    if not 0.0 <= accuracy_floor <= 1.0:
+        raise ValueError(
+            f"accuracy_floor: {accuracy_floor} is not a fraction in [0, 1]; e.g. "
+            "accuracy_floor=0.9 (not 90)"
+        )
+
+
 def check_run_settings(cfg: TrainConfig) -> None:
     """Refuse the job settings that :class:`TrainSettings` does not hold, naming the field."""
     if cfg.num_threads < 1:
         raise ValueError(f"num_threads: {cfg.num_threads} is not >= 1; e.g. num_threads=1")
-    if not 0.0 <= cfg.accuracy_floor <= 1.0:
-        raise ValueError(
-            f"accuracy_floor: {cfg.accuracy_floor} is not a fraction in [0, 1]; e.g. "
-            "accuracy_floor=0.9 (not 90)"
-        )
+    check_floor(cfg.accuracy_floor)
     if cfg.min_test_samples < 0:
         raise ValueError(
             f"min_test_samples: {cfg.min_test_samples} is negative; e.g. min_test_samples=5000"
