@@ -557,6 +557,8 @@ class MotionSummary:
         computed: Shard indices computed by this run.
         skipped: Shard indices whose valid file was already there.
         removed_temporaries: Stale ``.tmp-*`` files removed at start.
+        set_aside: Shards found changed on disk and moved to ``_changed/`` (their new
+            paths) before being labelled again.
         rows: Total rows.
         captured: Rows labelled ``True``.
         not_captured: Rows labelled ``False``.
@@ -574,6 +576,7 @@ class MotionSummary:
     captured: int
     not_captured: int
     unlabelled: int
+    set_aside: tuple[Path, ...] = ()
 
     @property
     def captured_fraction(self) -> float:
@@ -619,6 +622,27 @@ class _MotionPlan:
     failed: dict[int, str] = field(default_factory=dict)
     #: With reuse: the source folder, its config hash and code versions (for the manifest).
     reuse: dict[str, Any] | None = None
+    #: Shards found changed on disk, moved into :data:`CHANGED_DIR` (their new paths).
+    set_aside: list[Path] = field(default_factory=list)
+
+
+#: Sub-folder of a motion folder keeping the shards found changed on disk (whole and of the
+#: run's config, but not the files the manifest recorded): moved there before they are
+#: labelled again, so that nothing written is lost and no later run adopts them. Not a
+#: ``part-*`` name of the motion folder: validation and training never read it.
+CHANGED_DIR = "_changed"
+
+
+def _set_aside(path: Path, sha256: str) -> Path:
+    """Move a changed shard into ``<motion_dir>/_changed/<stem>.<sha256[:12]>.parquet``
+    (durably: both folders fsynced); returns its new path."""
+    target_dir = path.parent / CHANGED_DIR
+    shards.make_dirs_durable(target_dir)
+    target = target_dir / f"{path.stem}.{sha256[:12]}{path.suffix}"
+    os.replace(path, target)
+    for folder in (target_dir, path.parent):
+        shards.fsync_dir(folder)
+    return target
 
 
 #: File in a motion folder that its writing driver holds locked (``flock``), never removed.
@@ -838,7 +862,9 @@ def _prepare(
             record = _record_of(path, spec.index, old.get("node_id"), None, old.get("cpu_model"))
             if old.get("sha256") not in (None, record.sha256):
                 # whole and of this config, but not the file the manifest recorded (changed
-                # on disk since): relabelled, not adopted under a new hash
+                # on disk since): set aside and relabelled, not adopted under a new hash (an
+                # interrupted rerun would adopt it: this manifest forgets the old hash)
+                plan.set_aside.append(_set_aside(path, record.sha256))
                 continue
             plan.records[spec.index] = record
             plan.skipped.append(spec.index)
@@ -997,6 +1023,12 @@ def check_output_folders(
     instance and opens no MLflow run."""
     sampler = sampler or default_sampler()
     featuriser = featuriser or default_featuriser()
+    for folder in (Path(out_dir), *(Path(out_dir) / s.motion for s in settings)):
+        if folder.exists() and not folder.is_dir():
+            raise GenerationError(
+                f"out: {folder} is a file, not a folder; choose another out (a folder, "
+                "created if missing)"
+            )
     for s in settings:
         motion_dir = Path(out_dir) / s.motion
         if not (motion_dir / shards.MANIFEST_NAME).is_file():
@@ -1222,6 +1254,7 @@ def _finish(plan: _MotionPlan, code: str, extra: Mapping[str, Any]) -> MotionSum
         captured=totals["captured"],
         not_captured=totals["not_captured"],
         unlabelled=totals["unlabelled"],
+        set_aside=tuple(plan.set_aside),
     )
 
 

@@ -4,13 +4,16 @@ Per problem: the standing foot (left or right at random; the labeler mirrors), a
 random position and heading (irrelevant to the label by invariance, but they exercise the
 features) and a tilt within ``stance_tilt_max_deg`` of world Z, uniform in solid angle; the CoM
 uniform in the robot's CoM box (``limits.com_lower_in_foot..com_upper_in_foot``, the sole's heading
-frame, mirrored for right stance) with its horizontal extent scaled by ``com_xy_scale``; ``|l0|``
+frame, mirrored for right stance) with its horizontal extent scaled by ``com_xy_scale`` and cut
+to the box ``cap-reach`` measured (``reach.com_*_in_foot``, :func:`com_box_in_foot`); ``|l0|``
 uniform in ``m * [0, momentum_per_mass_max_mps]`` with a direction uniform on the sphere band
 within ``momentum_elevation_max_deg`` of the XY plane; for one-step motions a capture pose from
 :mod:`capgen.projection` on a surface at random depth and tilt:
 
-- foot: a random grid placement, on a plane through it raised or lowered by a depth uniform in
-  ``+-foot_depth_max_m`` and tilted within ``capture_tilt_max_deg`` (uniform in solid angle);
+- foot: a random grid placement (the offsets inside the measured ``reach.foot_forward`` and
+  ``reach.foot_lateral``, :func:`reachable_foot_grid`), on a plane through it raised or
+  lowered by a depth uniform in ``+-foot_depth_max_m`` and tilted within
+  ``capture_tilt_max_deg`` (uniform in solid angle);
 - palm: a random ray of the robot's reachable fan (``reach.palm_rays`` of its config, measured
   by ``cap-reach``: the fan rays the arm reaches, each with its interval of depths), on a wall
   through the point at a depth uniform in the ray's interval, facing the shoulder horizontally
@@ -124,17 +127,67 @@ def sample_com(
     rng: np.random.Generator,
     config: SamplingConfig,
 ) -> FloatArray:
-    """CoM [m] in the world, uniform in the robot's CoM box above the standing sole."""
-    limits = robot.config.limits
-    lower = np.array(limits.com_lower_in_foot)
-    upper = np.array(limits.com_upper_in_foot)
-    lower[:2] *= config.com_xy_scale
-    upper[:2] *= config.com_xy_scale
+    """CoM [m] in the world, uniform in :func:`com_box_in_foot` above the standing sole."""
+    lower, upper = com_box_in_foot(robot, config)
     com_in_heading = rng.uniform(lower, upper)
     if stance_foot == "right":
         com_in_heading = MIRROR_Y @ com_in_heading
     frame = heading_frame(stance_pose)
     return np.asarray(frame.translation + frame.rotation @ com_in_heading)
+
+
+def com_box_in_foot(robot: RobotModel, config: SamplingConfig) -> tuple[FloatArray, FloatArray]:
+    """The box the CoM is drawn from, in a left standing sole's heading frame [m]: the
+    optimiser's CoM bound (``limits.com_lower_in_foot..com_upper_in_foot``) with its x, y
+    extent scaled by ``com_xy_scale``, cut to the box ``cap-reach`` measured the sole to hold
+    (``reach.com_lower_in_foot..com_upper_in_foot``, when the config has it), so that no
+    sampled CoM lies outside the robot's reachable region. On Talos the scaled bound lies
+    inside the measured box, so the cut changes nothing there."""
+    limits = robot.config.limits
+    lower = np.array(limits.com_lower_in_foot, dtype=float)
+    upper = np.array(limits.com_upper_in_foot, dtype=float)
+    lower[:2] *= config.com_xy_scale
+    upper[:2] *= config.com_xy_scale
+    reach = robot.config.reach
+    if reach is not None:
+        lower = np.maximum(lower, reach.com_lower_in_foot)
+        upper = np.minimum(upper, reach.com_upper_in_foot)
+        for axis, name in enumerate("xyz"):
+            if lower[axis] >= upper[axis]:
+                raise SamplingConfigError(
+                    "com_xy_scale" if axis < 2 else "robot.limits.com_lower_in_foot",
+                    f"the CoM bound of robot.limits (x, y scaled by com_xy_scale) does not "
+                    f"overlap the measured reach.com_*_in_foot along {name} "
+                    f"([{lower[axis]:.3f}, {upper[axis]:.3f}] is empty); widen the bound or "
+                    f"rerun cap-reach robot={robot.config.name}",
+                )
+    return lower, upper
+
+
+def reachable_foot_grid(robot: RobotModel, grid: FootGrid) -> FootGrid:
+    """``grid`` without the forward and lateral offsets outside the intervals ``cap-reach``
+    measured a free sole to reach (``reach.foot_forward``, ``reach.foot_lateral``; the whole
+    grid without a measured reach). On Talos every default offset is inside them."""
+    reach = robot.config.reach
+    if reach is None:
+        return grid
+    forward = tuple(
+        x for x in grid.forward_m if reach.foot_forward[0] <= x <= reach.foot_forward[1]
+    )
+    lateral = tuple(
+        y for y in grid.lateral_m if reach.foot_lateral[0] <= y <= reach.foot_lateral[1]
+    )
+    for name, kept, interval in (
+        ("foot_grid.forward_m", forward, reach.foot_forward),
+        ("foot_grid.lateral_m", lateral, reach.foot_lateral),
+    ):
+        if not kept:
+            raise SamplingConfigError(
+                name,
+                f"no offset inside the measured reach {list(interval)} of robot "
+                f"{robot.config.name}; give offsets inside it",
+            )
+    return FootGrid(forward, lateral, grid.yaw_deg)
 
 
 def sample_momentum(mass: float, rng: np.random.Generator, config: SamplingConfig) -> FloatArray:
@@ -158,7 +211,8 @@ def sample_foot_capture(
 ) -> FloatArray:
     """Capture pose (6,) of the free foot: a grid placement on a plane at random depth and tilt."""
     free_foot = "right" if stance_foot == "left" else "left"
-    positions, headings = foot_grid_nominal(stance_pose, free_foot, config.foot_grid)
+    grid = reachable_foot_grid(robot, config.foot_grid)
+    positions, headings = foot_grid_nominal(stance_pose, free_foot, grid)
     index = int(rng.integers(len(positions)))
     point = positions[index] + [0.0, 0.0, rng.uniform(-1.0, 1.0) * config.foot_depth_max_m]
     surface = random_tilted_surface(

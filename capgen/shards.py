@@ -36,6 +36,7 @@ import pyarrow.parquet as pq
 
 from capgen.capture.labeler import CaptureResult
 from capgen.capture.problem import MOTIONS, CaptureMotion, CaptureProblem
+from capgen.cli_text import override_value
 from capgen.errors import CapgenError
 
 #: Version of the shard layout (columns other than the features, metadata keys, manifest).
@@ -242,7 +243,7 @@ def write_shard_atomic(table: pa.Table, path: Path) -> ShardFile:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
     return ShardFile(path, table.num_rows, file_sha256(path))
 
 
@@ -259,7 +260,7 @@ def write_json_atomic(data: Mapping[str, Any], path: Path) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def make_dirs_durable(folder: Path) -> None:
@@ -273,10 +274,11 @@ def make_dirs_durable(folder: Path) -> None:
         missing.append(candidate)
     folder.mkdir(parents=True, exist_ok=True)
     for created in reversed(missing):
-        _fsync_dir(created.parent)
+        fsync_dir(created.parent)
 
 
-def _fsync_dir(folder: Path) -> None:
+def fsync_dir(folder: Path) -> None:
+    """Fsync a folder, so that the entries renamed into or out of it survive a crash."""
     fd = os.open(folder, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -311,6 +313,8 @@ def read_manifest(motion_dir: Path) -> dict[str, Any]:
         raise ShardError(f"{path}: no manifest; is this a motion folder of a dataset?") from e
     except json.JSONDecodeError as e:
         raise ShardError(f"{path}: not valid JSON: {e}") from e
+    except (NotADirectoryError, IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
+        raise ShardError(f"{path}: cannot be read ({type(e).__name__}: {e})") from e
     if not isinstance(manifest, dict) or "shards" not in manifest:
         raise ShardError(f"{path}: not a capgen manifest (no 'shards')")
     return manifest
@@ -384,7 +388,15 @@ def validate_motion_dir(motion_dir: Path, *, finished_only: bool = False) -> lis
     try:
         manifest = read_manifest(motion_dir)
     except ShardError as e:
-        return [Problem(motion_dir / MANIFEST_NAME, str(e))]
+        # a repair regenerates by the manifest's config: without one it cannot
+        return [
+            Problem(
+                motion_dir / MANIFEST_NAME,
+                f"{e}; rerun the cap-generate command that made this folder (it rewrites "
+                "the manifest and keeps the valid shards)",
+                repairable=False,
+            )
+        ]
     problems: list[Problem] = []
     if finished_only:
         entries = finished_entries(manifest)
@@ -457,10 +469,10 @@ def validate_dataset(root: Path, *, finished_only: bool = False) -> list[Problem
     """
     root = Path(root)
     if not root.is_dir():
-        return [Problem(root, "not a folder")]
+        return [Problem(root, "not a folder", repairable=False)]
     folders = motion_dirs(root)
     if not folders:
-        return [Problem(root, f"no <motion>/{MANIFEST_NAME} below this folder")]
+        return [Problem(root, f"no <motion>/{MANIFEST_NAME} below this folder", repairable=False)]
     problems = [
         p for folder in folders for p in validate_motion_dir(folder, finished_only=finished_only)
     ]
@@ -483,6 +495,30 @@ def validate_dataset(root: Path, *, finished_only: bool = False) -> list[Problem
     return problems
 
 
+#: ``generate_config`` keys that decide no label (where the data goes, how it is shown or
+#: scheduled): left out of :func:`generate_command`; ``out`` is the folder validated.
+_RUNTIME_KEYS = frozenset({"out", "progress", "max_in_flight", "reuse", "ray", "mlflow"})
+
+
+def generate_command(config: Mapping[str, Any], root: Path) -> str:
+    """The ``cap-generate`` command that continues the generation a manifest's
+    ``generate_config`` records, into ``root`` (the folder as it is now, moved or not):
+    every setting that decides the samples and labels (the robot by its name), so that the
+    command is not refused as another config."""
+    words = ["cap-generate"]
+    for key in sorted(config, key=lambda k: (k != "motion", k)):
+        value = config[key]
+        if key in _RUNTIME_KEYS:
+            continue
+        if key == "robot" and isinstance(value, Mapping):
+            value = value.get("name")
+        if isinstance(value, Mapping) or value is None:
+            continue
+        words.append(f"{key}={override_value(value)}")
+    words.append(f"out={override_value(str(root))}")
+    return " ".join(words)
+
+
 def _missing_motions(
     root: Path, folders: Sequence[Path], reported: Sequence[Path]
 ) -> list[Problem]:
@@ -502,10 +538,7 @@ def _missing_motions(
         return []
     folder, config, motions = made_by_all
     present = {f.name for f in (*folders, *reported)}
-    command = (
-        f"cap-generate motion=all samples={config.get('samples', '?')} "
-        f"seed={config.get('seed', '?')} out={config.get('out', root)}"
-    )
+    command = generate_command(config, root)
     return [
         Problem(
             root / motion / MANIFEST_NAME,
@@ -547,6 +580,8 @@ __all__ = [
     "check_shard",
     "file_sha256",
     "finished_entries",
+    "fsync_dir",
+    "generate_command",
     "make_dirs_durable",
     "motion_dirs",
     "raw_column_names",

@@ -12,6 +12,7 @@ import io
 import json
 import os
 import pickle
+import re
 import shutil
 import signal
 import subprocess
@@ -38,11 +39,13 @@ from capgen import generation as generation_module
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings
 from capgen.capture.problem import MOTIONS, CaptureProblem
 from capgen.generation import (
+    CHANGED_DIR,
     FAILED_SHARDS_LIMIT,
     GenerationError,
     GenerationSettings,
     Sampler,
     ShardsFailedError,
+    check_output_folders,
     config_hash,
     default_featuriser,
     generate,
@@ -269,10 +272,31 @@ def test_a_shard_changed_since_its_manifest_is_relabelled_not_adopted(
         path,
     )
     assert "sha256" in str(validate_dataset(out))
-    motion = generate([_settings()], out, sampler=standin_sampler(), progress=False).motions[0]
+    changed = pq.read_table(path)
+    # A rerun that stops before it has labelled the shard again (here its sampler raises):
+    # the changed file is already set aside, so no later run can adopt it.
+    standin = standin_sampler()
+
+    def broken(
+        robot: RobotModel, motion: str, n: int, rng: np.random.Generator
+    ) -> list[CaptureProblem]:
+        raise ValueError("stopped")
+
+    with pytest.raises(ShardsFailedError):
+        generate(
+            [_settings()],
+            out,
+            sampler=Sampler(broken, standin.shard_seeds, standin.name),
+            progress=False,
+        )
+    (aside,) = (out / "zero_step" / CHANGED_DIR).iterdir()
+    assert aside.name.startswith("part-00001.") and pq.read_table(aside).equals(changed)
+    assert not path.exists() and "part-00001.parquet" in str(validate_dataset(out))
+    motion = generate([_settings()], out, sampler=standin, progress=False).motions[0]
     assert motion.computed == (1,)
     assert pq.read_table(path).column("captured").equals(table.column("captured"))
     assert validate_dataset(out) == []
+    assert pq.read_table(aside).equals(changed)  # kept, never read as a shard
 
 
 def test_the_cause_of_a_failed_task_is_its_own_exception() -> None:
@@ -787,7 +811,22 @@ def test_a_motion_missing_from_a_motion_all_dataset_is_named(
     assert all("records a motion=all generation" in p.reason for p in problems)
     # a dataset of one motion, or a single motion folder, is not held to the four
     assert validate_dataset(out / "zero_step") == []
-    assert "rerun `cap-generate motion=all samples=10 seed=3 out=" in problems[0].reason
+    # The command it names continues this dataset: every label-deciding setting (shard_size
+    # too), out= the folder validated; composed by Hydra, it is not refused as another config.
+    command = re.search(r"rerun `(cap-generate [^`]*)`", problems[0].reason)
+    assert command is not None
+    words = command[1].split()[1:]
+    assert words[0] == "motion=all" and f"out={out}" in words
+    assert {"samples=10", "seed=3", "shard_size=5", "robot=talos"} <= set(words)
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        again = OmegaConf.to_object(compose("generate", words))
+    assert isinstance(again, GenerateConfig)
+    check_output_folders(
+        generate_cli.generation_settings(again), out, sampler=standin_sampler()
+    )  # not refused
+    moved = tmp_path / "moved"
+    shutil.copytree(out, moved)
+    assert f"out={moved}`" in validate_dataset(moved)[0].reason
     # a repair leaves them to that command and still repairs what it can (a truncated shard)
     bad = out / "zero_step" / "part-00001.parquet"
     bad.write_bytes(bad.read_bytes()[:100])
@@ -826,3 +865,29 @@ def test_validate_reports_a_missing_folder_without_crashing(tmp_path: Path) -> N
     log = io.StringIO()
     problems = validate_cli.run(ValidateConfig(out=str(missing)), stream=log)
     assert problems and "not a folder" in log.getvalue()
+    # Problems a repair cannot mend stop it before Ray starts or a run opens.
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    broken = tmp_path / "broken" / "zero_step"
+    broken.mkdir(parents=True)
+    (broken / MANIFEST_NAME).write_text('{"shards": [')
+    tracking = MlflowConfig(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    for out, reason in ((afile, "not a folder"), (broken.parent, "not valid JSON")):
+        log = io.StringIO()
+        cfg = ValidateConfig(out=str(out), repair=True, progress=False, mlflow=tracking)
+        (problem,) = validate_cli.run(cfg, stream=log)
+        assert reason in problem.reason and not problem.repairable
+        assert log.getvalue().startswith(f"BAD {problem.file}")
+    assert "rerun the cap-generate command that made this folder" in problem.reason
+    assert not (tmp_path / "mlflow.db").exists()  # no store, so no run
+    # out (or a motion folder in it) that is a file is refused naming the field, before any
+    # store is made; so is a reuse source that is a file.
+    uri = f"sqlite:///{tmp_path / 'gen.db'}"
+    with pytest.raises(GenerationError, match=r"out: .*afile is a file, not a folder"):
+        generate_cli.run(_cli_config(afile, uri), sampler=standin_sampler())
+    with pytest.raises(GenerationError, match=r"reuse: .*afile/zero_step/_manifest\.json: cannot"):
+        generate_cli.run(
+            replace(_cli_config(tmp_path / "new", uri), reuse=str(afile)),
+            sampler=standin_sampler(),
+        )
+    assert not (tmp_path / "gen.db").exists() and not (tmp_path / "new").exists()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,8 @@ from capgen.robot import RobotModel
 from capgen.sampling import (
     SamplingConfig,
     SamplingConfigError,
+    com_box_in_foot,
+    reachable_foot_grid,
     sample_palm_capture,
     sample_problems,
     shard_seeds,
@@ -178,3 +182,39 @@ def test_config_checks_its_ranges() -> None:
         SamplingConfig(stance_xy_range_m=float("nan"))
     with pytest.raises(SamplingConfigError, match="'palm_depth_min_m'"):
         SamplingConfig(palm_depth_min_m=-1.0)
+
+
+def test_com_and_foot_captures_inside_the_measured_reach(talos: RobotModel, g1: RobotModel) -> None:
+    """The CoM box is cut to the one cap-reach measured (G1's optimiser bound starts lower
+    than the CoM height it can hold), the foot grid to its measured offsets; on Talos the
+    cut changes nothing, so its samples (and the v10 data set's) are the same as before."""
+    cfg = SamplingConfig()
+    for robot in (talos, g1):
+        reach = robot.config.reach
+        assert reach is not None
+        lower, upper = com_box_in_foot(robot, cfg)
+        assert np.all(lower >= np.array(reach.com_lower_in_foot) - 1e-12)
+        assert np.all(upper <= np.array(reach.com_upper_in_foot) + 1e-12)
+        problems = sample_problems(
+            robot, CaptureMotion.ONE_STEP_FOOT, 200, np.random.default_rng(1)
+        )
+        for p in problems:
+            frame = heading_frame(p.stance_foot_pose)
+            com = frame.rotation.T @ (np.array(p.com_position) - frame.translation)
+            com[1] *= 1.0 if p.stance_foot == "left" else -1.0  # the box is the left foot's
+            assert np.all(com >= lower - 1e-9) and np.all(com <= upper + 1e-9)
+            step = frame.rotation.T @ (np.array(p.capture_pose[:3]) - frame.translation)
+            lateral = step[1] * (-1.0 if p.stance_foot == "left" else 1.0)  # toward the free side
+            assert reach.foot_forward[0] - 1e-9 <= step[0] <= reach.foot_forward[1] + 1e-9
+            assert reach.foot_lateral[0] - 1e-9 <= lateral <= reach.foot_lateral[1] + 1e-9
+    limits = g1.config.limits
+    assert limits.com_lower_in_foot[2] < g1.config.reach.com_lower_in_foot[2]  # cut on G1
+    lower, upper = com_box_in_foot(talos, cfg)  # not on Talos
+    scale = np.array([cfg.com_xy_scale, cfg.com_xy_scale, 1.0])
+    assert np.array_equal(lower, np.array(talos.config.limits.com_lower_in_foot) * scale)
+    assert np.array_equal(upper, np.array(talos.config.limits.com_upper_in_foot) * scale)
+    assert reachable_foot_grid(talos, cfg.foot_grid) == cfg.foot_grid
+    # A grid with no offset the robot reaches is refused by name.
+    far = replace(cfg.foot_grid, lateral_m=(1.5,))
+    with pytest.raises(SamplingConfigError, match=r"foot_grid\.lateral_m.*measured reach"):
+        reachable_foot_grid(talos, far)

@@ -224,13 +224,13 @@ def test_folders_a_shard_needs_are_fsynced_into_their_parents(
     """Each folder made for a shard is flushed into its parent (else a crash can keep the
     fsynced shard but lose the directory entry that leads to it); existing ones are not."""
     synced: list[Path] = []
-    real = shards._fsync_dir
+    real = shards.fsync_dir
 
     def recording(folder: Path) -> None:
         synced.append(folder)
         real(folder)
 
-    monkeypatch.setattr(shards, "_fsync_dir", recording)
+    monkeypatch.setattr(shards, "fsync_dir", recording)
     shards.make_dirs_durable(tmp_path / "data" / "zero_step")
     assert synced == [tmp_path, tmp_path / "data"]
     synced.clear()

@@ -403,6 +403,8 @@ def main(dict_cfg: DictConfig) -> None:
             f"captured {motion.captured}, not {motion.not_captured}, "
             f"unlabelled {motion.unlabelled}"
         )
+        for path in motion.set_aside:
+            print(f"  changed on disk since the manifest, set aside and labelled again: {path}")
     print(f"{summary.computed_samples} samples labelled at {summary.samples_per_s:.1f} samples/s")
 
 

@@ -27,7 +27,6 @@ The inverse, registry -> ``models/``, is ``cap-ship``.
 
 from __future__ import annotations
 
-import re
 import shutil
 import sys
 import tempfile
@@ -43,6 +42,7 @@ from mlflow.entities.model_registry import ModelVersion
 from mlflow.exceptions import MlflowException
 from omegaconf import DictConfig, OmegaConf
 
+from capgen.cli_text import override_value
 from captrain.errors import ShippedModelError
 from captrain.registry import CHAMPION, PromotionDecision, promote_if_better
 from captrain.shipped import (
@@ -65,7 +65,6 @@ _VALUE_OPTIONS = frozenset(
 )
 _INFO_OPTIONS = frozenset({"--info", "-i"})
 _INFO_CHOICES = frozenset({"all", "config", "defaults", "defaults-tree", "plugins", "searchpath"})
-_PLAIN_VALUE = re.compile(r"^[A-Za-z0-9_./:@+~-]+$")
 
 
 @dataclass(frozen=True)
@@ -213,18 +212,9 @@ def positional_to_override(argv: Sequence[str]) -> list[str]:
                     f"cap-register takes one folder (models/ or models/<motion>), got {arg!r} "
                     "as a second one"
                 )
-            arg = f"models={_hydra_value(arg)}"
+            arg = f"models={override_value(arg)}"
         out.append(arg)
     return out
-
-
-def _hydra_value(text: str) -> str:
-    """``text`` as a Hydra override value: as it is when plain, else single-quoted."""
-    if _PLAIN_VALUE.match(text):
-        return text
-    escaped = re.sub(r"(\\*)'", lambda m: m[1] * 2 + "\\'", text)
-    escaped = re.sub(r"(\\+)$", lambda m: m[1] * 2, escaped)
-    return f"'{escaped}'"
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="register")
