@@ -88,6 +88,9 @@ class Sampler:
     sample_problems: Callable[[RobotModel, str, int, np.random.Generator], Sequence[CaptureProblem]]
     shard_seeds: Callable[[int, int], Sequence[np.random.SeedSequence]]
     name: str
+    #: ``robot config as plain data -> what else decides its samples`` (None: nothing), put
+    #: in the config hash beside ``name`` when not None.
+    robot_dependence: Callable[[Mapping[str, Any]], Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -113,7 +116,12 @@ def default_sampler() -> Sampler:
     defaults = getattr(sampling, "SamplingConfig", None)
     config = json.dumps(asdict(defaults()), sort_keys=True) if defaults is not None else ""
     # The name carries the sampling ranges, so the config hash changes with them.
-    return Sampler(sampling.sample_problems, sampling.shard_seeds, f"capgen.sampling{config}")
+    return Sampler(
+        sampling.sample_problems,
+        sampling.shard_seeds,
+        f"capgen.sampling{config}",
+        getattr(sampling, "sampling_cut", None),
+    )
 
 
 def _feature_names_of(motion: str) -> tuple[str, ...]:
@@ -193,6 +201,11 @@ def _config_hash_of(plain: Mapping[str, Any], sampler: Sampler, featuriser: Feat
         "features": [featuriser.name, featuriser.schema_version],
         "shard_schema_version": shards.SHARD_SCHEMA_VERSION,
     }
+    robot = plain.get("robot")
+    if sampler.robot_dependence is not None and isinstance(robot, Mapping):
+        dependence = sampler.robot_dependence(robot)
+        if dependence is not None:  # absent when None: older hashes stay what they were
+            payload["sampler_robot"] = dependence
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -1024,10 +1037,11 @@ def check_output_folders(
     sampler = sampler or default_sampler()
     featuriser = featuriser or default_featuriser()
     for folder in (Path(out_dir), *(Path(out_dir) / s.motion for s in settings)):
-        if folder.exists() and not folder.is_dir():
+        existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+        if existing is not None and not existing.is_dir():
             raise GenerationError(
-                f"out: {folder} is a file, not a folder; choose another out (a folder, "
-                "created if missing)"
+                f"out: {existing} is a file, not a folder, so {folder} cannot be made; "
+                "choose another out (a folder, created if missing)"
             )
     for s in settings:
         motion_dir = Path(out_dir) / s.motion

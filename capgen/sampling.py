@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -143,15 +144,31 @@ def com_box_in_foot(robot: RobotModel, config: SamplingConfig) -> tuple[FloatArr
     (``reach.com_lower_in_foot..com_upper_in_foot``, when the config has it), so that no
     sampled CoM lies outside the robot's reachable region. On Talos the scaled bound lies
     inside the measured box, so the cut changes nothing there."""
-    limits = robot.config.limits
-    lower = np.array(limits.com_lower_in_foot, dtype=float)
-    upper = np.array(limits.com_upper_in_foot, dtype=float)
-    lower[:2] *= config.com_xy_scale
-    upper[:2] *= config.com_xy_scale
-    reach = robot.config.reach
-    if reach is not None:
-        lower = np.maximum(lower, reach.com_lower_in_foot)
-        upper = np.minimum(upper, reach.com_upper_in_foot)
+    limits, reach = robot.config.limits, robot.config.reach
+    return _com_box(
+        limits.com_lower_in_foot,
+        limits.com_upper_in_foot,
+        None if reach is None else (reach.com_lower_in_foot, reach.com_upper_in_foot),
+        config.com_xy_scale,
+        robot.config.name,
+    )
+
+
+def _com_box(
+    lower_in_foot: Sequence[float],
+    upper_in_foot: Sequence[float],
+    reach_box: tuple[Sequence[float], Sequence[float]] | None,
+    com_xy_scale: float,
+    robot_name: str,
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`com_box_in_foot` from the config values themselves."""
+    lower = np.array(lower_in_foot, dtype=float)
+    upper = np.array(upper_in_foot, dtype=float)
+    lower[:2] *= com_xy_scale
+    upper[:2] *= com_xy_scale
+    if reach_box is not None:
+        lower = np.maximum(lower, reach_box[0])
+        upper = np.minimum(upper, reach_box[1])
         for axis, name in enumerate("xyz"):
             if lower[axis] >= upper[axis]:
                 raise SamplingConfigError(
@@ -159,7 +176,7 @@ def com_box_in_foot(robot: RobotModel, config: SamplingConfig) -> tuple[FloatArr
                     f"the CoM bound of robot.limits (x, y scaled by com_xy_scale) does not "
                     f"overlap the measured reach.com_*_in_foot along {name} "
                     f"([{lower[axis]:.3f}, {upper[axis]:.3f}] is empty); widen the bound or "
-                    f"rerun cap-reach robot={robot.config.name}",
+                    f"rerun cap-reach robot={robot_name}",
                 )
     return lower, upper
 
@@ -171,23 +188,61 @@ def reachable_foot_grid(robot: RobotModel, grid: FootGrid) -> FootGrid:
     reach = robot.config.reach
     if reach is None:
         return grid
-    forward = tuple(
-        x for x in grid.forward_m if reach.foot_forward[0] <= x <= reach.foot_forward[1]
-    )
-    lateral = tuple(
-        y for y in grid.lateral_m if reach.foot_lateral[0] <= y <= reach.foot_lateral[1]
-    )
-    for name, kept, interval in (
-        ("foot_grid.forward_m", forward, reach.foot_forward),
-        ("foot_grid.lateral_m", lateral, reach.foot_lateral),
+    return _foot_grid(grid, reach.foot_forward, reach.foot_lateral, robot.config.name)
+
+
+def _foot_grid(
+    grid: FootGrid,
+    forward_interval: Sequence[float],
+    lateral_interval: Sequence[float],
+    robot_name: str,
+) -> FootGrid:
+    """:func:`reachable_foot_grid` from the measured intervals themselves."""
+    kept = []
+    for name, offsets, (low, high) in (
+        ("foot_grid.forward_m", grid.forward_m, forward_interval),
+        ("foot_grid.lateral_m", grid.lateral_m, lateral_interval),
     ):
-        if not kept:
+        inside = tuple(x for x in offsets if low <= x <= high)
+        if not inside:
             raise SamplingConfigError(
                 name,
-                f"no offset inside the measured reach {list(interval)} of robot "
-                f"{robot.config.name}; give offsets inside it",
+                f"no offset inside the measured reach {[low, high]} of robot {robot_name}; "
+                "give offsets inside it",
             )
-    return FootGrid(forward, lateral, grid.yaw_deg)
+        kept.append(inside)
+    return FootGrid(kept[0], kept[1], grid.yaw_deg)
+
+
+def sampling_cut(robot: Mapping[str, Any], config: SamplingConfig | None = None) -> Any:
+    """What the cut to the measured reach changes for a robot config given as plain data
+    (``asdict`` of a :class:`~capgen.robot.RobotConfig`, as the config hash sees it): None
+    when it changes nothing (no ``reach``, or a bound and grid inside it, as on Talos), else
+    the CoM box and foot offsets drawn from. The default sampler adds it to the config hash,
+    so that a data set sampled before the cut (G1) is not resumed as the same config."""
+    config = config or SamplingConfig()
+    reach = robot.get("reach")
+    if not isinstance(reach, Mapping):
+        return None
+    limits = robot["limits"]
+    name = str(robot.get("name"))
+    box_args = (limits["com_lower_in_foot"], limits["com_upper_in_foot"])
+    lower, upper = _com_box(*box_args, None, config.com_xy_scale, name)
+    reach_box = (reach["com_lower_in_foot"], reach["com_upper_in_foot"])
+    cut_lower, cut_upper = _com_box(*box_args, reach_box, config.com_xy_scale, name)
+    grid = _foot_grid(config.foot_grid, reach["foot_forward"], reach["foot_lateral"], name)
+    if (
+        np.array_equal(lower, cut_lower)
+        and np.array_equal(upper, cut_upper)
+        and grid == config.foot_grid
+    ):
+        return None
+    return {
+        "com_lower_in_foot": cut_lower.tolist(),
+        "com_upper_in_foot": cut_upper.tolist(),
+        "foot_forward_m": list(grid.forward_m),
+        "foot_lateral_m": list(grid.lateral_m),
+    }
 
 
 def sample_momentum(mass: float, rng: np.random.Generator, config: SamplingConfig) -> FloatArray:

@@ -25,8 +25,8 @@ import hashlib
 import json
 import os
 import uuid
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,8 +36,9 @@ import pyarrow.parquet as pq
 
 from capgen.capture.labeler import CaptureResult
 from capgen.capture.problem import MOTIONS, CaptureMotion, CaptureProblem
-from capgen.cli_text import override_value
+from capgen.cli_text import override_value, shell_command
 from capgen.errors import CapgenError
+from capgen.robot import load_robot_config
 
 #: Version of the shard layout (columns other than the features, metadata keys, manifest).
 SHARD_SCHEMA_VERSION = "1"
@@ -500,23 +501,56 @@ def validate_dataset(root: Path, *, finished_only: bool = False) -> list[Problem
 _RUNTIME_KEYS = frozenset({"out", "progress", "max_in_flight", "reuse", "ray", "mlflow"})
 
 
-def generate_command(config: Mapping[str, Any], root: Path) -> str:
+def generate_command(config: Mapping[str, Any], root: Path) -> str | None:
     """The ``cap-generate`` command that continues the generation a manifest's
-    ``generate_config`` records, into ``root`` (the folder as it is now, moved or not):
-    every setting that decides the samples and labels (the robot by its name), so that the
-    command is not refused as another config."""
-    words = ["cap-generate"]
+    ``generate_config`` records, into ``root`` (the folder as it is now, moved or not), for a
+    POSIX shell: every setting that decides the samples and labels, the robot by its name
+    plus ``++robot.<path>=`` for each value that differs from that robot's config, so that
+    the command is not refused as another config. None when the robot is not one of
+    ``conf/robot`` (a YAML file of its own), which no override rebuilds."""
+    words = []
     for key in sorted(config, key=lambda k: (k != "motion", k)):
         value = config[key]
-        if key in _RUNTIME_KEYS:
-            continue
-        if key == "robot" and isinstance(value, Mapping):
-            value = value.get("name")
-        if isinstance(value, Mapping) or value is None:
+        if key in _RUNTIME_KEYS or key == "robot" or isinstance(value, Mapping) or value is None:
             continue
         words.append(f"{key}={override_value(value)}")
+    robot = config.get("robot")
+    if isinstance(robot, Mapping):
+        robot_words = _robot_overrides(robot)
+        if robot_words is None:
+            return None
+        words += robot_words
     words.append(f"out={override_value(str(root))}")
-    return " ".join(words)
+    return shell_command("cap-generate", words)
+
+
+def _robot_overrides(robot: Mapping[str, Any]) -> list[str] | None:
+    """``robot=<name>`` and a ``++robot.<path>=<value>`` per leaf of ``robot`` (a robot
+    config as plain data) that differs from ``conf/robot/<name>.yaml``; None when there is
+    no such file."""
+    name = robot.get("name")
+    try:
+        named = json.loads(json.dumps(asdict(load_robot_config(str(name)))))
+    except CapgenError:
+        return None
+    words = [f"robot={override_value(name)}"]
+    for path, value in _differing_leaves(json.loads(json.dumps(robot)), named):
+        words.append(f"++robot.{path}={override_value(value)}")
+    return words
+
+
+def _differing_leaves(actual: Any, reference: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """``(dotted path, value)`` of every leaf of ``actual`` that ``reference`` lacks or holds
+    otherwise (mappings are descended; anything else is a leaf)."""
+    if isinstance(actual, Mapping) and isinstance(reference, Mapping):
+        for key, value in actual.items():
+            path = f"{prefix}.{key}" if prefix else str(key)
+            if key not in reference:
+                yield path, value
+            else:
+                yield from _differing_leaves(value, reference[key], path)
+    elif actual != reference:
+        yield prefix, actual
 
 
 def _missing_motions(
@@ -539,11 +573,16 @@ def _missing_motions(
     folder, config, motions = made_by_all
     present = {f.name for f in (*folders, *reported)}
     command = generate_command(config, root)
+    rerun = (
+        f"rerun `{command}`"
+        if command is not None
+        else "rerun its cap-generate command (robot= the YAML file it was made with)"
+    )
     return [
         Problem(
             root / motion / MANIFEST_NAME,
             f"missing: {folder / MANIFEST_NAME} records a motion=all generation of {motions}; "
-            f"rerun `{command}` to label this motion (the others' shards are kept)",
+            f"{rerun} to label this motion (the others' shards are kept)",
             repairable=False,
         )
         for motion in motions

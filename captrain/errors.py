@@ -52,6 +52,11 @@ class FeatureSchemaError(CaptrainError):
         )
 
 
+class InconsistentModelError(FeatureSchemaError):
+    """A model folder's MLmodel signature and its network's ``spec.json`` name other
+    feature columns (the folder was edited or assembled from two models)."""
+
+
 class ModelNotFoundError(CaptrainError):
     """No model at a registry URI or local path, and no shipped fallback."""
 

@@ -7,7 +7,8 @@ folder of :func:`captrain.model.save_classifier`). The registry is ``tracking_ur
 (:func:`capgen.tracking.default_tracking_uri`: ``./mlruns/mlflow.db``), so a model trained with
 the defaults is found with the defaults. When the registry has no such registered model, or
 no version under the alias, the load falls back (with a warning that names the registry) to
-the shipped copy ``<shipped_dir>/<motion>`` (the motion of the name ``capturability-<motion>``;
+the shipped copy ``<shipped_dir>/<motion>`` (for a numbered version, only when that copy is
+that version: its ``registered.json``; the motion of the name ``capturability-<motion>``;
 default folder: the repository's ``models/``, written by ``cap-ship``, see
 ``models/README.md``). A registry that cannot be read (a server down, a wrong URI) or a
 numbered version that does not exist is an error, never the fallback: either would hand
@@ -38,7 +39,12 @@ from mlflow.models import Model
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
 from capgen.tracking import default_tracking_uri, sqlite_path
-from captrain.errors import FeatureSchemaError, ModelNotFoundError, RegistryUnavailableError
+from captrain.errors import (
+    FeatureSchemaError,
+    InconsistentModelError,
+    ModelNotFoundError,
+    RegistryUnavailableError,
+)
 from captrain.model import SPEC_FILE, CapturabilityClassifier, FrozenClassifier, load_classifier
 from captrain.pyfunc import ARTIFACT_KEY
 from captrain.registry import motion_of_registered
@@ -128,7 +134,15 @@ class CapturabilityModel:
                 raise ModelNotFoundError(
                     f"{text}: not in the registry at {uri} and no shipped model at {shipped}"
                 )
-            model = cls(_load_folder(shipped), _resolved_folder(text, "shipped", shipped, name))
+            record = _resolved_folder(text, "shipped", shipped, name)
+            wanted = match["version"]
+            if wanted is not None and (record.name, record.version) != (name, wanted):
+                raise ModelNotFoundError(
+                    f"{text}: not in the registry at {uri}, and the shipped model at {shipped} "
+                    f"is {record.name} v{record.version}, not v{wanted}; load "
+                    f"models:/{name}@champion, or the folder {shipped} by path"
+                )
+            model = cls(_load_folder(shipped), record)
             if model.motion != motion:
                 raise ModelNotFoundError(
                     f"{text}: the shipped model at {shipped} is a {model.motion} model, not "
@@ -259,7 +273,7 @@ def _load_folder(folder: Path) -> CapturabilityClassifier:
     check_feature_schema(classifier, str(folder / path / SPEC_FILE))
     signature = model.get_input_schema()
     if signature is not None and tuple(signature.input_names()) != classifier.spec.feature_names:
-        raise FeatureSchemaError(
+        raise InconsistentModelError(
             f"{folder} MLmodel signature",
             list(classifier.spec.feature_names),
             signature.input_names(),

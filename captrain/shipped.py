@@ -49,7 +49,12 @@ from mlflow.entities.model_registry import ModelVersion
 from mlflow.models import Model
 
 from capgen.capture.problem import MOTIONS
-from captrain.errors import FeatureSchemaError, ModelNotFoundError, ShippedModelError
+from captrain.errors import (
+    FeatureSchemaError,
+    InconsistentModelError,
+    ModelNotFoundError,
+    ShippedModelError,
+)
 from captrain.inference import SHIPPED_RECORD, CapturabilityModel
 from captrain.pyfunc import WEIGHTS_FORMAT, public_pin, write_python_model
 from captrain.registry import (
@@ -298,6 +303,12 @@ def read_shipped(folder: Path) -> ShippedModel:
         raise ShippedModelError(where, "not an MLflow model folder (no MLmodel file)", _SHIP_FIX)
     try:
         model = CapturabilityModel.load(folder)
+    except InconsistentModelError as e:
+        raise ShippedModelError(
+            where,
+            f"its MLmodel and its network disagree ({e})",
+            "Ship it again from the registry (cap-ship), which writes both from one version",
+        ) from e
     except FeatureSchemaError as e:
         raise ShippedModelError(
             where,
@@ -346,13 +357,15 @@ TAG_FILES_SHA = "shipped.files_sha256"
 
 
 def files_sha256(folder: Path) -> str:
-    """SHA-256 of a model folder's files (their relative paths and bytes, in sorted order),
-    leaving out ``registered.json`` and hidden files: what ``cap-register`` copies into the
-    artifact store, so that registering the same folder twice is seen to be the same."""
+    """SHA-256 of a model folder's MLflow model files (their relative paths and bytes, in
+    sorted order): not the metadata ``cap-ship`` writes from the version's run
+    (:data:`METADATA_FILES`, which name that run and so differ between two registries
+    holding the same model), nor hidden files. The same model, shipped from any registry,
+    has the same digest, so that ``cap-register`` sees it is registered already."""
     digest = hashlib.sha256()
     for path in sorted(p for p in Path(folder).rglob("*") if p.is_file()):
         relative = path.relative_to(folder)
-        if relative.as_posix() == REGISTERED_FILE or any(
+        if relative.as_posix() in METADATA_FILES or any(
             part.startswith(".") for part in relative.parts
         ):
             continue

@@ -13,6 +13,7 @@ import json
 import os
 import pickle
 import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -20,7 +21,7 @@ import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import mlflow
@@ -38,6 +39,7 @@ from ray_fixtures import mlflow_server, ray_session, standin_sampler
 from capgen import generation as generation_module
 from capgen.capture.labeler import CaptureLabeler, CaptureSettings
 from capgen.capture.problem import MOTIONS, CaptureProblem
+from capgen.cli_text import override_value
 from capgen.generation import (
     CHANGED_DIR,
     FAILED_SHARDS_LIMIT,
@@ -48,6 +50,7 @@ from capgen.generation import (
     check_output_folders,
     config_hash,
     default_featuriser,
+    default_sampler,
     generate,
     label_shard,
     plan_shards,
@@ -93,6 +96,18 @@ def test_config_hash_covers_what_decides_labels_only() -> None:
     ]
     hashes = {config_hash(s, sampler, featuriser) for s in changed}
     assert base not in hashes and len(hashes) == len(changed)
+    # The default sampler's cut to the measured reach is in the hash where it changes the
+    # samples (G1), and only there (Talos: the hash of the data sets labelled before it).
+    default = default_sampler()
+    uncut = replace(default, robot_dependence=None)
+    talos_settings = _settings()
+    g1_settings = replace(_settings(), robot=load_robot_config("g1"))
+    assert config_hash(talos_settings, default, featuriser) == config_hash(
+        talos_settings, uncut, featuriser
+    )
+    assert config_hash(g1_settings, default, featuriser) != config_hash(
+        g1_settings, uncut, featuriser
+    )
     with pytest.raises(GenerationError, match="motion: 'two_step' is not one of"):
         GenerationSettings("two_step", 1, 0, TALOS)
     with pytest.raises(GenerationError, match="samples: expected an integer >= 1"):
@@ -799,9 +814,12 @@ def test_a_motion_missing_from_a_motion_all_dataset_is_named(
 ) -> None:
     """A ``motion=all`` dataset with a motion folder gone: validate names each missing motion
     with the fix (a repair cannot regenerate a folder without its manifest and says so)."""
-    out = tmp_path / "data"
-    # what cap-generate motion=all writes, with the zero-step folder's shards only
-    cfg = _cli_config(out, "unused", motion="all", samples=10, seed=3, shard_size=5)
+    out = tmp_path / "data, it's"  # a sweep's comma and a quote, for the command's quoting
+    # what cap-generate motion=all writes, with the zero-step folder's shards only; a robot
+    # setting of its own (robot.limits.torque_scale=0.9)
+    robot = asdict(load_robot_config("talos"))
+    robot["limits"]["torque_scale"] = 0.9
+    cfg = _cli_config(out, "unused", motion="all", samples=10, seed=3, shard_size=5, robot=robot)
     extra = {"generate_config": generate_cli._plain_config(cfg), "generate_motions": MOTIONS}
     (zero_step,) = generate_cli.generation_settings(replace(cfg, motion="zero_step"))
     generate([zero_step], out, sampler=standin_sampler(), progress=False, manifest_extra=extra)
@@ -815,9 +833,10 @@ def test_a_motion_missing_from_a_motion_all_dataset_is_named(
     # too), out= the folder validated; composed by Hydra, it is not refused as another config.
     command = re.search(r"rerun `(cap-generate [^`]*)`", problems[0].reason)
     assert command is not None
-    words = command[1].split()[1:]
-    assert words[0] == "motion=all" and f"out={out}" in words
+    words = shlex.split(command[1])[1:]  # as a shell gives them to cap-generate
+    assert words[0] == "motion=all" and f"out={override_value(str(out))}" in words
     assert {"samples=10", "seed=3", "shard_size=5", "robot=talos"} <= set(words)
+    assert [w for w in words if w.startswith("++robot.")] == ["++robot.limits.torque_scale=0.9"]
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         again = OmegaConf.to_object(compose("generate", words))
     assert isinstance(again, GenerateConfig)
@@ -827,6 +846,7 @@ def test_a_motion_missing_from_a_motion_all_dataset_is_named(
     moved = tmp_path / "moved"
     shutil.copytree(out, moved)
     assert f"out={moved}`" in validate_dataset(moved)[0].reason
+    assert (again.out, again.robot["limits"]["torque_scale"]) == (str(out), 0.9)
     # a repair leaves them to that command and still repairs what it can (a truncated shard)
     bad = out / "zero_step" / "part-00001.parquet"
     bad.write_bytes(bad.read_bytes()[:100])
@@ -883,8 +903,9 @@ def test_validate_reports_a_missing_folder_without_crashing(tmp_path: Path) -> N
     # out (or a motion folder in it) that is a file is refused naming the field, before any
     # store is made; so is a reuse source that is a file.
     uri = f"sqlite:///{tmp_path / 'gen.db'}"
-    with pytest.raises(GenerationError, match=r"out: .*afile is a file, not a folder"):
-        generate_cli.run(_cli_config(afile, uri), sampler=standin_sampler())
+    for out in (afile, afile / "below"):
+        with pytest.raises(GenerationError, match=r"out: .*afile is a file, not a folder"):
+            generate_cli.run(_cli_config(out, uri), sampler=standin_sampler())
     with pytest.raises(GenerationError, match=r"reuse: .*afile/zero_step/_manifest\.json: cannot"):
         generate_cli.run(
             replace(_cli_config(tmp_path / "new", uri), reuse=str(afile)),

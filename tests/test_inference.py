@@ -19,9 +19,15 @@ from model_fixtures import train_small_champion
 
 from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION, feature_names
-from captrain.errors import FeatureSchemaError, ModelNotFoundError, RegistryUnavailableError
+from captrain.errors import (
+    FeatureSchemaError,
+    ModelNotFoundError,
+    RegistryUnavailableError,
+    ShippedModelError,
+)
 from captrain.inference import CapturabilityModel
 from captrain.model import CapturabilityClassifier, save_classifier
+from captrain.shipped import read_shipped
 from workflows import ship as ship_cli
 from workflows.config import ShipConfig
 
@@ -158,6 +164,20 @@ def test_a_fallback_is_logged_and_only_for_a_registry_without_the_model(
         )
     assert fallback.resolved.source == "shipped"
     assert f"not in the registry at {empty_store}; loaded the shipped model" in caplog.text
+    # A numbered version is the fallback only when the shipped copy is that version.
+    assert fallback.resolved.version == "1"
+    same = CapturabilityModel.load(
+        "models:/capturability-zero_step/1",
+        tracking_uri=empty_store,
+        shipped_dir=tmp_path / "models",
+    )
+    assert (same.resolved.source, same.resolved.version) == ("shipped", "1")
+    with pytest.raises(ModelNotFoundError, match=r"is capturability-zero_step v1, not v7"):
+        CapturabilityModel.load(
+            "models:/capturability-zero_step/7",
+            tracking_uri=empty_store,
+            shipped_dir=tmp_path / "models",
+        )
     # A numbered version the registry lacks is an error, not another model.
     with pytest.raises(ModelNotFoundError, match=r"has no version 99 .*\(versions: 1\)"):
         CapturabilityModel.load(
@@ -196,3 +216,5 @@ def test_a_folder_whose_signature_and_network_disagree_is_named_as_such(
         CapturabilityModel.load(signature_edited)
     assert "(the network's artifacts/classifier/spec.json)" in str(info.value)
     assert "MLmodel and its network disagree" in str(info.value)
+    with pytest.raises(ShippedModelError, match="its MLmodel and its network disagree"):
+        read_shipped(signature_edited)  # cap-register and cap-ship say so, not "retrain"

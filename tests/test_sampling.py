@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -18,6 +18,7 @@ from capgen.sampling import (
     reachable_foot_grid,
     sample_palm_capture,
     sample_problems,
+    sampling_cut,
     shard_seeds,
 )
 
@@ -214,6 +215,11 @@ def test_com_and_foot_captures_inside_the_measured_reach(talos: RobotModel, g1: 
     assert np.array_equal(lower, np.array(talos.config.limits.com_lower_in_foot) * scale)
     assert np.array_equal(upper, np.array(talos.config.limits.com_upper_in_foot) * scale)
     assert reachable_foot_grid(talos, cfg.foot_grid) == cfg.foot_grid
+    # What the config hash sees: nothing for Talos, the cut box and grid for G1.
+    assert sampling_cut(asdict(talos.config)) is None
+    cut = sampling_cut(asdict(g1.config))
+    assert cut is not None and cut["com_lower_in_foot"][2] == g1.config.reach.com_lower_in_foot[2]
+    assert 0.5 not in cut["foot_forward_m"] and -0.3 in cut["foot_forward_m"]
     # A grid with no offset the robot reaches is refused by name.
     far = replace(cfg.foot_grid, lateral_m=(1.5,))
     with pytest.raises(SamplingConfigError, match=r"foot_grid\.lateral_m.*measured reach"):

@@ -15,6 +15,7 @@ from pathlib import Path
 import cloudpickle
 import numpy as np
 import pytest
+import torch
 import yaml
 from hydra import compose, initialize_config_dir
 from mlflow import MlflowClient
@@ -293,13 +294,13 @@ def test_register_into_a_fresh_store_tags_and_crowns_then_the_rule_decides_again
 
     # Another folder with the same accuracy on the same test set: a new version, and the
     # rule ("at least the champion's") moves the alias to it.
-    other = _copy_with_params(models, tmp_path / "other", note="retrained")
+    other = _copy_with_params(models, tmp_path / "other", 1e-6, note="retrained")
     (second,) = register_cli.run(RegisterConfig(models=str(other), tracking_uri=uri))
     assert second.version == "2" and second.promotion.promoted and not second.already
     assert "at least champion v1" in second.promotion.reason
     assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == "2"
     # A floor above its accuracy: registered, but the champion stays.
-    third_folder = _copy_with_params(models, tmp_path / "third", note="third")
+    third_folder = _copy_with_params(models, tmp_path / "third", 2e-6, note="third")
     (third,) = register_cli.run(
         RegisterConfig(models=str(third_folder), tracking_uri=uri, accuracy_floor=1.0)
     )
@@ -320,15 +321,28 @@ def test_register_into_a_fresh_store_tags_and_crowns_then_the_rule_decides_again
     assert again.metrics == pytest.approx(first.shipped.metrics)
     assert again.dataset == first.shipped.dataset
     assert again.registered["version"] == "2"
+    # ... and that copy (its metadata names this registry's run, not the training run) is
+    # the same model: registering it again changes nothing, here or in its first registry.
+    (same,) = register_cli.run(RegisterConfig(models=str(again.folder), tracking_uri=uri))
+    assert same.already and same.version == "2"
+    assert len(client.search_model_versions(f"name='{NAME}'")) == 3
+    (home,) = register_cli.run(RegisterConfig(models=str(models), tracking_uri=source[0]))
+    assert home.already and home.version == "1" and "shipped from it" in home.promotion.reason
 
 
-def _copy_with_params(models: Path, out: Path, **extra: str) -> Path:
-    """A copy of ``models/zero_step`` whose ``params.json`` has ``extra`` too: another
-    folder (other files) holding a model of the same accuracy on the same test set."""
+def _copy_with_params(models: Path, out: Path, shift: float, **extra: str) -> Path:
+    """A copy of ``models/zero_step`` with other weights (one bias moved by ``shift``) and
+    ``extra`` in its ``params.json``: another model of the same accuracy on the same test
+    set, as a retraining gives."""
     folder = out / "zero_step"
     shutil.copytree(models / "zero_step", folder)
     params = json.loads((folder / "params.json").read_text())
     (folder / "params.json").write_text(json.dumps(params | extra))
+    weights = folder / "artifacts" / "classifier" / "classifier.pt"
+    state = torch.load(weights, weights_only=True)
+    bias = next(k for k in state if k.endswith("bias"))
+    state[bias] = state[bias] + shift
+    torch.save(state, weights)
     return folder
 
 

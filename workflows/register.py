@@ -17,9 +17,11 @@ version's source is in the artifact store, not a local path), the model is regis
 data here to score a champion on, so a champion scored on another test set (or a folder whose
 ``test_set_sha256`` is the older shard-file hash, like the ``models/zero_step`` shipped before
 ``test_content_sha256`` existed) is "not comparable" and the alias stays; ``cap-train`` scores
-such a champion again on its own test set. A folder whose files a version of its name already
-holds (version tag ``shipped.files_sha256``, :func:`captrain.shipped.files_sha256`) is not
-registered again: running the command twice changes nothing. ``accuracy_floor`` must be a
+such a champion again on its own test set. A folder whose model a version of its name already
+holds (the same model files, version tag ``shipped.files_sha256``,
+:func:`captrain.shipped.files_sha256`; or the version and run its ``registered.json`` names)
+is not registered again: running the command twice, or on a copy shipped from this registry,
+changes nothing. ``accuracy_floor`` must be a
 fraction in [0, 1], as for ``cap-train``.
 
 The inverse, registry -> ``models/``, is ``cap-ship``.
@@ -30,9 +32,10 @@ from __future__ import annotations
 import shutil
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import hydra
 import mlflow
@@ -56,7 +59,7 @@ from captrain.shipped import (
 )
 from workflows.config import CONF_DIR, RegisterConfig
 from workflows.generate import absolute_tracking_uri, default_tracking_uri, ensure_experiment
-from workflows.train import check_floor
+from workflows.train import FloorError, check_floor
 
 #: Hydra options followed by a value (``--config-name train``): that value is no folder.
 _VALUE_OPTIONS = frozenset(
@@ -111,7 +114,7 @@ def _register(
     name = shipped.name
     source = shipped.registered
     digest = files_sha256(shipped.folder)
-    earlier = _same_files(client, name, digest)
+    earlier = _same_model(client, name, digest, shipped.registered)
     if earlier is not None:
         return _already(shipped, client, earlier)
     with mlflow.start_run(
@@ -154,13 +157,28 @@ def _register(
     return Registration(shipped, name, str(version), run_id, promotion)
 
 
-def _same_files(client: MlflowClient, name: str, digest: str) -> ModelVersion | None:
-    """The earliest version of ``name`` registered from a folder with these files, if any."""
+def _same_model(
+    client: MlflowClient, name: str, digest: str, source: Mapping[str, Any]
+) -> ModelVersion | None:
+    """The earliest version of ``name`` that holds this folder's model, if any: one
+    registered from a folder with the same model files (tag ``shipped.files_sha256``), or
+    the version the folder was shipped from when that is in this registry (same version
+    and run as its ``registered.json``: a ``cap-train`` version carries no digest)."""
     try:
         versions = client.search_model_versions(f"name='{name}'")
     except MlflowException:
         return None
-    same = [v for v in versions if (v.tags or {}).get(TAG_FILES_SHA) == digest]
+    same = [
+        v
+        for v in versions
+        if (v.tags or {}).get(TAG_FILES_SHA) == digest
+        or (
+            source.get("registered_name") == name
+            and str(source.get("version")) == str(v.version)
+            and source.get("run_id") is not None
+            and source.get("run_id") == v.run_id
+        )
+    ]
     return min(same, key=lambda v: int(v.version)) if same else None
 
 
@@ -177,9 +195,11 @@ def _already(shipped: ShippedModel, client: MlflowClient, mv: ModelVersion) -> R
         if champion == str(mv.version)
         else (f"the champion is v{champion}" if champion else "there is no champion")
     )
+    tag = (mv.tags or {}).get(TAG_FILES_SHA)
+    why = f"the same model files, {TAG_FILES_SHA} {tag[:12]}" if tag else "shipped from it"
     reason = (
-        f"already registered as v{mv.version} (the same files, {TAG_FILES_SHA} "
-        f"{(mv.tags or {})[TAG_FILES_SHA][:12]}): nothing registered, the alias unchanged; {here}"
+        f"already registered as v{mv.version} ({why}): nothing registered, the alias "
+        f"unchanged; {here}"
     )
     decision = PromotionDecision(champion == str(mv.version), reason, champion)
     return Registration(shipped, shipped.name, str(mv.version), mv.run_id or "", decision, True)
@@ -227,8 +247,9 @@ def _main(dict_cfg: DictConfig) -> None:
     uri = absolute_tracking_uri(cfg.tracking_uri, cwd)
     models = str((cwd / cfg.models).resolve())
     try:
+        check_floor(cfg.accuracy_floor)  # here, so that no later ValueError reads as this
         registrations = run(replace(cfg, models=models, tracking_uri=uri))
-    except (ShippedModelError, ValueError) as e:
+    except (ShippedModelError, FloorError) as e:
         print(f"cap-register: nothing registered: {e}", file=sys.stderr)
         sys.exit(1)
     for r in registrations:

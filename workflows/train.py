@@ -115,11 +115,15 @@ def settings_of(cfg: TrainConfig) -> TrainSettings:
     )
 
 
+class FloorError(ValueError):
+    """``accuracy_floor`` is not a fraction in [0, 1]."""
+
+
 def check_floor(accuracy_floor: float) -> None:
     """Refuse a champion floor that is not a fraction (``90`` for 90 %, a negative, NaN):
     used by ``cap-train`` and ``cap-register``, whose rule compares it with an accuracy."""
     if not 0.0 <= accuracy_floor <= 1.0:
-        raise ValueError(
+        raise FloorError(
             f"accuracy_floor: {accuracy_floor} is not a fraction in [0, 1]; e.g. "
             "accuracy_floor=0.9 (not 90)"
         )
