@@ -1,9 +1,11 @@
-# Parameters of MLflow run 1d8f4581b79c4924b889e87b86d783dd, nested at the dots and typed
+# Parameters of MLflow run 5ee57ccd28554583bdc8adae50b82042, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
+allow_incomplete_data: false
+allow_labeler_mismatch: false
 batch_size: 256
 calibrate: true
-data: /work/data/capture-v8/train
+data: /work/data/capture-v10/train
 dropout: 0.1
 ensemble: 1
 hidden:
@@ -18,16 +20,17 @@ min_test_samples: 5000
 mlflow:
   experiment: captrain
   run_name: null
-  tracking_uri: sqlite:////work/data/capture-v8/mlflow.db
+  tracking_uri: sqlite:////work/data/capture-v10/train-mlflow.db
 model:
   hidden_units: null
 motion: one_step_foot
 num_threads: 1
+operating_specificity: 0.96
 patience: 30
 reason_targets: true
 register: true
 seed: 0
-test_data: /work/data/capture-v8/test
+test_data: /work/data/capture-v10/test
 threshold: 0.5
 touchdown_targets: true
 train:
