@@ -124,7 +124,9 @@ class CapturabilityModel:
             return cls(_load_folder(Path(text)), _resolved_folder(text, "local", Path(text)))
         name = match["name"]
         uri = resolve_tracking_uri(tracking_uri)
-        resolved = _resolve(text, name, match["alias"], match["version"], uri)
+        # "07" is version 7 for every store (SQLite reads it as 7, a tracking server not)
+        version = None if match["version"] is None else str(int(match["version"]))
+        resolved = _resolve(text, name, match["alias"], version, uri)
         if resolved is None:
             if not fallback:
                 raise ModelNotFoundError(f"{text}: not in the registry at {uri}")
@@ -135,7 +137,7 @@ class CapturabilityModel:
                     f"{text}: not in the registry at {uri} and no shipped model at {shipped}"
                 )
             record = _resolved_folder(text, "shipped", shipped, name)
-            wanted = match["version"]
+            wanted = version
             if wanted is not None and (record.name, record.version) != (name, wanted):
                 raise ModelNotFoundError(
                     f"{text}: not in the registry at {uri}, and the shipped model at {shipped} "

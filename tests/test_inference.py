@@ -69,6 +69,8 @@ def test_loads_by_registry_uri_and_records_the_version(store: tuple[str, Path]) 
     assert model.predict_proba(_batch()[0]).shape == (1,)
     same = CapturabilityModel.load("models:/capturability-zero_step/1", tracking_uri=uri)
     assert np.array_equal(same.predict_proba(_batch()), p)
+    padded = CapturabilityModel.load("models:/capturability-zero_step/01", tracking_uri=uri)
+    assert padded.resolved.location == "models:/capturability-zero_step/1"
 
 
 def test_shipped_copy_loads_locally_and_as_fallback_like_plain_mlflow(
