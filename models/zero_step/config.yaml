@@ -1,29 +1,39 @@
-# Parameters of MLflow run 845e226bdf2c403cb9f43996147ca874, nested at the dots and typed
+# Parameters of MLflow run bc501d9d1af04068a60b87b22a2d9779, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
+allow_incomplete_data: false
+allow_labeler_mismatch: false
 batch_size: 256
 calibrate: true
-data: /work/data/capture-v7/train
+data: /work/data/capture-v10/train
 dropout: 0.1
 ensemble: 1
 hidden:
 - 256
 - 256
 - 256
-learning_rate: 5.0e-05
-max_epochs: 200
+learning_rate: 0.001
+lr_plateau_factor: 0.2
+lr_plateau_patience: 5
+max_epochs: 400
+min_test_samples: 5000
 mlflow:
   experiment: captrain
   run_name: null
-  tracking_uri: sqlite:////work/data/capture-v7/mlflow.db
+  tracking_uri: sqlite:////work/data/capture-v10/train-mlflow.db
+model:
+  hidden_units: null
 motion: zero_step
 num_threads: 1
+operating_specificity: 0.96
 patience: 30
 reason_targets: true
 register: true
 seed: 0
-test_data: /work/data/capture-v7/test
+test_data: /work/data/capture-v10/test
 threshold: 0.5
 touchdown_targets: true
+train:
+  lr: 0.001
 train_fraction: 1.0
 val_fraction: 0.2
