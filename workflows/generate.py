@@ -21,7 +21,6 @@ from collections.abc import Mapping
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlparse
 
 import hydra
 import mlflow
@@ -54,7 +53,7 @@ from capgen.generation import (
 )
 from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.shards import MANIFEST_NAME, file_sha256
-from capgen.tracking import default_tracking_uri
+from capgen.tracking import default_tracking_uri, sqlite_path
 from workflows.config import CONF_DIR, GenerateConfig, RayConfig, robot_config_of
 
 
@@ -106,10 +105,9 @@ def ensure_experiment(tracking_uri: str, name: str) -> str:
     SQLite store at once fail in its schema migration). A local SQLite store keeps its
     artifacts beside the database, in ``artifacts/``.
     """
-    parsed = urlparse(tracking_uri)
     artifact_location = None
-    if parsed.scheme == "sqlite":
-        db = Path(tracking_uri.removeprefix("sqlite:///"))
+    db = sqlite_path(tracking_uri)
+    if db is not None:
         db.parent.mkdir(parents=True, exist_ok=True)
         artifact_location = (db.parent / "artifacts").as_uri()
     client = mlflow.MlflowClient(tracking_uri)
