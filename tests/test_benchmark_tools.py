@@ -319,3 +319,40 @@ def test_shipped_errors_counts_a_saved_models_wrong_predictions_by_reason(
     missing = [*argv[:3], str(tmp_path / "nowhere"), *argv[4:]]
     bad = subprocess.run(missing, capture_output=True, text=True, timeout=600)
     assert bad.returncode != 0 and "--model" in bad.stderr and "not a folder" in bad.stderr
+
+
+def test_classifier_families_scores_each_family_on_the_test_set(tmp_path: Path) -> None:
+    """Both families learn the synthetic capture rule well above the majority class, on
+    cap-train's training split; each family's reported errors are its own wrong
+    predictions, counted here independently; an unknown family is a usage error."""
+    from captrain.data import load_motion, split
+
+    families = _module("classifier_families")
+    write_synthetic_dataset(tmp_path / "train", samples=600, seed=4, null_fraction=0.0)
+    write_synthetic_dataset(tmp_path / "test", samples=200, seed=5, null_fraction=0.0)
+    argv = [sys.executable, str(BENCHMARKS / "classifier_families.py"), "--motion", "zero_step"]
+    argv += ["--train", str(tmp_path / "train"), "--test", str(tmp_path / "test")]
+    run = subprocess.run(
+        [*argv, "--max-iter", "100", "--k", "5", "--json"],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    assert report["n_test"] == 200 and report["n_train"] + report["n_val"] == 600
+    test = load_motion(tmp_path / "test", "zero_step")
+    majority = max(test.labels.mean(), 1 - test.labels.mean())
+    for name in ("gradient_boosting", "knn"):
+        figures = report["models"][name]
+        assert figures["accuracy"] == pytest.approx(1 - figures["errors"] / 200)
+        assert figures["accuracy"] > majority + 0.05, name
+    train, val = split(load_motion(tmp_path / "train", "zero_step"), 0.2)
+    p, _ = families.nearest_neighbours(train, test, 5)
+    wrong = int(((p >= 0.5) != test.labels).sum())
+    assert report["models"]["knn"]["errors"] == wrong
+    assert len(train) == report["n_train"] and len(val) == report["n_val"]
+    bad = subprocess.run(
+        [*argv, "--families", "forest"], capture_output=True, text=True, timeout=600
+    )
+    assert bad.returncode == 2 and "--families: unknown ['forest']" in bad.stderr
