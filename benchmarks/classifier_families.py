@@ -19,7 +19,7 @@ dependency of MLflow's, not of ours). With ``--json`` the last line of stdout is
 
     {"motion", "train", "test", "n_train", "n_val", "n_test", "date", "models":
      {family: {"accuracy", "accuracy_ci", "precision", "recall", "roc_auc", "brier", "ece",
-      "fit_s", "settings"}}}
+      "errors" (wrong test predictions), "fit_s", "settings"}}}
 
 Run as ``.venv/bin/python benchmarks/classifier_families.py --motion one_step_foot --train
 /work/data/capture-v10/train --test /work/data/capture-v10/test --json``.
@@ -45,6 +45,7 @@ import numpy.typing as npt  # noqa: E402
 
 from capgen.capture.problem import MOTIONS  # noqa: E402
 from captrain.data import LabelledData, load_motion, split  # noqa: E402
+from captrain.errors import CaptrainError  # noqa: E402
 from captrain.metrics import classification_report  # noqa: E402
 
 
@@ -119,19 +120,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train", type=Path, required=True, help="training data root")
     parser.add_argument("--test", type=Path, required=True, help="test data root")
     parser.add_argument("--val-fraction", type=float, default=0.2, help="as cap-train's")
-    parser.add_argument("--max-iter", type=int, default=2000, help="most boosted trees")
+    parser.add_argument(
+        "--max-iter", type=int, default=2000, help="most boosted trees (a multiple of 50)"
+    )
     parser.add_argument("--k", type=int, default=15, help="neighbours")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--families", default="gradient_boosting,knn")
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = parser.parse_args(argv)
-    families = [f for f in args.families.split(",") if f]
+    families = [f.strip() for f in args.families.split(",") if f.strip()]
     unknown = sorted(set(families) - {"gradient_boosting", "knn"})
-    if unknown:
+    if unknown or not families:
         parser.error(f"--families: unknown {unknown}; choose from gradient_boosting, knn")
-
-    data = load_motion(args.train, args.motion)
-    test = load_motion(args.test, args.motion)
+    if args.max_iter < 50 or args.max_iter % 50:
+        parser.error(f"--max-iter: {args.max_iter} is not a positive multiple of 50")
+    if args.k < 1:
+        parser.error(f"--k: {args.k} neighbours; give at least 1")
+    if not 0.0 < args.val_fraction < 1.0:
+        parser.error(f"--val-fraction: {args.val_fraction} is not in (0, 1)")
+    try:
+        data = load_motion(args.train, args.motion)
+        test = load_motion(args.test, args.motion)
+    except CaptrainError as error:
+        parser.error(f"--train / --test: {error}")
     train, val = split(data, args.val_fraction)
     sizes = f"train {len(train)}, validation {len(val)}, test {len(test)}"
     print(f"{args.motion}: {sizes}", file=sys.stderr)

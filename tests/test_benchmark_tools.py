@@ -327,7 +327,6 @@ def test_classifier_families_scores_each_family_on_the_test_set(tmp_path: Path) 
     predictions, counted here independently; an unknown family is a usage error."""
     from captrain.data import load_motion, split
 
-    families = _module("classifier_families")
     write_synthetic_dataset(tmp_path / "train", samples=600, seed=4, null_fraction=0.0)
     write_synthetic_dataset(tmp_path / "test", samples=200, seed=5, null_fraction=0.0)
     argv = [sys.executable, str(BENCHMARKS / "classifier_families.py"), "--motion", "zero_step"]
@@ -348,11 +347,39 @@ def test_classifier_families_scores_each_family_on_the_test_set(tmp_path: Path) 
         assert figures["accuracy"] == pytest.approx(1 - figures["errors"] / 200)
         assert figures["accuracy"] > majority + 0.05, name
     train, val = split(load_motion(tmp_path / "train", "zero_step"), 0.2)
-    p, _ = families.nearest_neighbours(train, test, 5)
-    wrong = int(((p >= 0.5) != test.labels).sum())
-    assert report["models"]["knn"]["errors"] == wrong
     assert len(train) == report["n_train"] and len(val) == report["n_val"]
-    bad = subprocess.run(
-        [*argv, "--families", "forest"], capture_output=True, text=True, timeout=600
-    )
-    assert bad.returncode == 2 and "--families: unknown ['forest']" in bad.stderr
+    # kNN recounted from its own predictions, by hand: each test row's 5 nearest training
+    # rows on standardised features, weighted by inverse distance.
+    mean, std = train.features.mean(axis=0), train.features.std(axis=0)
+    std[std == 0] = 1.0
+    a, b = (train.features - mean) / std, (test.features - mean) / std
+    distances = np.linalg.norm(b[:, None, :] - a[None, :, :], axis=2)
+    nearest = np.argsort(distances, axis=1)[:, :5]
+    weights = 1.0 / np.take_along_axis(distances, nearest, axis=1)
+    p = (weights * train.labels[nearest]).sum(axis=1) / weights.sum(axis=1)
+    assert report["models"]["knn"]["errors"] == int(((p >= 0.5) != test.labels).sum())
+    # Boosted trees: the tree count is the validation optimum within the budget, and the
+    # test figures are those of that many trees, refitted here without warm start.
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    settings = report["models"]["gradient_boosting"]["settings"]
+    assert 1 <= settings["trees"] <= 100
+    refit = HistGradientBoostingClassifier(
+        learning_rate=0.1,
+        max_leaf_nodes=63,
+        max_iter=settings["trees"],
+        early_stopping=False,
+        random_state=0,
+    ).fit(train.features, train.labels)
+    wrong = int((refit.predict(test.features) != test.labels).sum())
+    assert report["models"]["gradient_boosting"]["errors"] == wrong
+    for extra, message in (
+        (["--families", "forest"], "--families: unknown ['forest']"),
+        (["--families", ","], "--families: unknown []"),
+        (["--max-iter", "120"], "--max-iter: 120 is not a positive multiple of 50"),
+    ):
+        bad = subprocess.run([*argv, *extra], capture_output=True, text=True, timeout=600)
+        assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+    missing = [a if a != str(tmp_path / "test") else str(tmp_path / "nowhere") for a in argv]
+    bad = subprocess.run(missing, capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "--train / --test:" in bad.stderr and "nowhere" in bad.stderr
