@@ -1,4 +1,4 @@
-# Parameters of MLflow run 5ee57ccd28554583bdc8adae50b82042, nested at the dots and typed
+# Parameters of MLflow run 048d56d91d8646988b47d2287dc2950c, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 allow_incomplete_data: false
@@ -7,11 +7,11 @@ batch_size: 256
 calibrate: true
 data: /work/data/capture-v10/train
 dropout: 0.1
-ensemble: 1
+ensemble: 3
 hidden:
-- 256
-- 256
-- 256
+- 128
+- 128
+- 128
 learning_rate: 0.001
 lr_plateau_factor: 0.2
 lr_plateau_patience: 5
@@ -22,7 +22,7 @@ mlflow:
   run_name: null
   tracking_uri: sqlite:////work/data/capture-v10/train-mlflow.db
 model:
-  hidden_units: null
+  hidden_units: 128
 motion: one_step_foot
 num_threads: 1
 operating_specificity: 0.96
