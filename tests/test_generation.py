@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -376,6 +376,28 @@ print(json.dumps({"computed": list(summary.motions[0].computed)}))
 """
 
 
+def _wait_until_unchanged(folder: Path, quiet_s: float, timeout_s: float) -> None:
+    """Return once the names, sizes and modification times of ``folder``'s files have not
+    changed for ``quiet_s`` seconds (fail after ``timeout_s``)."""
+
+    def listing() -> frozenset[tuple[str, int, int]]:
+        entries = set()
+        for path in folder.iterdir():
+            with suppress(FileNotFoundError):
+                info = path.stat()
+                entries.add((path.name, info.st_size, info.st_mtime_ns))
+        return frozenset(entries)
+
+    deadline = time.monotonic() + timeout_s
+    last, since = listing(), time.monotonic()
+    while time.monotonic() - since < quiet_s:
+        assert time.monotonic() < deadline, f"{folder} still changing after {timeout_s} s"
+        time.sleep(0.25)
+        now = listing()
+        if now != last:
+            last, since = now, time.monotonic()
+
+
 def _done_in_manifest(out: Path) -> set[str]:
     """The shard files that the zero-step manifest lists as finished."""
     return {e["file"] for e in read_manifest(out / "zero_step")["shards"] if e["sha256"]}
@@ -402,7 +424,10 @@ def test_a_killed_driver_is_resumed_with_only_the_missing_shards(
         time.sleep(0.05)
     driver.send_signal(signal.SIGKILL)
     driver.wait()
-    time.sleep(2.0)  # Ray kills the dead driver's running tasks
+    # Ray kills the dead driver's running tasks, on a loaded machine not at once: wait until
+    # the folder has not changed for longer than a task takes (a task killed in the middle of
+    # its write leaves its temporary file, which the rerun must remove).
+    _wait_until_unchanged(out / "zero_step", quiet_s=3.0, timeout_s=60.0)
     kept = {p.name: p.stat().st_mtime_ns for p in (out / "zero_step").glob("part-*.parquet")}
     assert 1 <= len(kept) < 6
     manifest = read_manifest(out / "zero_step")
@@ -418,7 +443,11 @@ def test_a_killed_driver_is_resumed_with_only_the_missing_shards(
     motion = summary.motions[0]
     assert sorted(f"part-{i:05d}.parquet" for i in motion.skipped) == sorted(kept)
     assert len(motion.computed) == 6 - len(kept)
-    assert motion.removed_temporaries == (stale,) and not stale.exists()
+    # the planted file, and any temporary a task killed mid-write left, are removed
+    assert stale in motion.removed_temporaries and not stale.exists()
+    for removed in motion.removed_temporaries:
+        assert removed.parent == out / "zero_step" and removed.name.startswith(".tmp-part-")
+    assert not list((out / "zero_step").glob(".tmp-*"))
     assert {n: (out / "zero_step" / n).stat().st_mtime_ns for n in kept} == kept
     ids = _ids(out)
     assert len(ids) == 30 and len(set(ids)) == 30
