@@ -4,12 +4,14 @@
     .venv/bin/python benchmarks/inference.py --json \
         --model models:/capturability-zero_step@champion [--tracking-uri URI]
 
-Without ``--model`` a classifier of the shipped architecture (``--hidden``, default 3 x 256,
-one-step inputs, the auxiliary outputs of ``cap-train``'s defaults, ``--ensemble`` members)
-is built with random weights: speed does not depend on the weights. Prints, as its last
-line, a JSON object with ``queries_per_s`` (batches of 1024 one-step inputs) and
-``batch_300_ms`` (300 queries, one Worst-case CoM expansion of the planner), both medians
-over repeats, with ``torch.set_num_threads(1)``, of the planner's path
+Without ``--model`` a classifier of the given architecture (``--hidden``, default 3 x 256,
+``cap-train``'s default and the zero-step and palm models' shape; the shipped one-step foot
+model is ``--hidden 128,128,128 --ensemble 3``; one-step inputs, the auxiliary outputs of
+``cap-train``'s defaults, ``--ensemble`` members) is built with random weights: speed does
+not depend on the weights. Prints, as its last line, a JSON object with ``queries_per_s``
+(batches of 1024 one-step inputs) and ``batch_300_ms`` (300 queries, one Worst-case CoM
+expansion of the planner), both medians over repeats, with ``torch.set_num_threads(1)``, of
+the planner's path
 (:class:`captrain.model.FrozenClassifier`, what ``CapturabilityModel.predict_proba`` runs);
 ``module_queries_per_s`` and ``module_batch_300_ms`` are the same batches through the
 ``nn.Module`` (``CapturabilityClassifier.predict_proba``), timed alternately with them, and
