@@ -76,6 +76,9 @@ class LabelledData:
         shards_used: Shard files read (0: not read through a manifest).
         shards_planned: Shards the manifest plans; more than ``shards_used`` when a
             generation still running was read (:func:`load_motion` ``finished_only``).
+        focus: The manifest's record of a boundary-focused dataset (:mod:`captrain.focus`;
+            ``None``: sampled from the default distribution). Such rows are for training
+            only: neither a validation split nor a test metric means anything on them.
     """
 
     motion: str
@@ -93,6 +96,7 @@ class LabelledData:
     labeler_settings: Mapping[str, Any] | None = None
     shards_used: int = 0
     shards_planned: int = 0
+    focus: Mapping[str, Any] | None = None
 
     @property
     def complete(self) -> bool:
@@ -162,6 +166,7 @@ def load_motion(root: Path, motion: str, *, finished_only: bool = False) -> Labe
         labeler_settings=labeler or None,
         shards_used=len(entries),
         shards_planned=len(manifest["shards"]),
+        focus=manifest.get("focus"),
     )
 
 
@@ -296,6 +301,57 @@ def subset_mask(sample_ids: npt.ArrayLike, fraction: float) -> npt.NDArray[np.bo
     if fraction == 1.0:
         return np.ones(len(np.asarray(sample_ids)), dtype=bool)
     return _hash_fraction_below(sample_ids, fraction, SUBSET_SALT)
+
+
+def concat(parts: Sequence[LabelledData]) -> LabelledData:
+    """The rows of ``parts`` (one motion, the same feature columns) as one dataset, sorted by
+    ``sample_id``; its ``content_sha256`` is that of the parts' content hashes in order,
+    its counts their sums, its manifest hash and labeler settings the first part's.
+
+    Raises:
+        CaptrainError: the parts are of other motions or features, or share a sample id.
+    """
+    if not parts:
+        raise ValueError("concat: no datasets")
+    first = parts[0]
+    for part in parts[1:]:
+        if (part.motion, part.feature_names) != (first.motion, first.feature_names):
+            raise CaptrainError(
+                f"cannot join a {part.motion} dataset of {len(part.feature_names)} features "
+                f"with a {first.motion} one of {len(first.feature_names)}"
+            )
+    ids = np.concatenate([p.sample_ids for p in parts])
+    order = np.argsort(ids, kind="stable")
+    ids = ids[order]
+    repeated = ids[1:][ids[1:] == ids[:-1]]
+    if len(repeated):
+        raise CaptrainError(
+            f"{len(repeated)} sample ids are in more than one of the datasets joined (e.g. "
+            f"{repeated[0]}): datasets generated with the same seed share their ids; "
+            "generate the extra one with another seed"
+        )
+    x = np.concatenate([p.features for p in parts])[order]
+    y = np.concatenate([p.labels for p in parts])[order]
+
+    def joined(values: Sequence[npt.NDArray[Any] | None]) -> npt.NDArray[Any] | None:
+        if any(v is None for v in values):
+            return None
+        return np.concatenate([v for v in values if v is not None])[order]
+
+    content = "\n".join(p.content_sha256 for p in parts)
+    return replace(
+        first,
+        sample_ids=ids,
+        features=x,
+        labels=y,
+        dropped_null=sum(p.dropped_null for p in parts),
+        content_sha256=hashlib.sha256(content.encode()).hexdigest(),
+        examples_sha256=examples_sha256(ids, x, y, first.feature_names),
+        touchdown_s=joined([p.touchdown_s for p in parts]),
+        reasons=joined([p.reasons for p in parts]),
+        shards_used=sum(p.shards_used for p in parts),
+        shards_planned=sum(p.shards_planned for p in parts),
+    )
 
 
 def split(data: LabelledData, val_fraction: float) -> tuple[LabelledData, LabelledData]:

@@ -40,7 +40,7 @@ from capgen.capture.problem import CaptureMotion
 from capgen.features import FEATURE_SCHEMA_VERSION
 from capgen.kinodynamics.optimizer import REASONS, UNDECIDED
 from capgen.reuse import settings_differences, short_repr
-from captrain.data import LabelledData, split, subset_mask
+from captrain.data import LabelledData, concat, split, subset_mask
 from captrain.errors import CaptrainError
 from captrain.metrics import (
     ClassificationReport,
@@ -206,7 +206,8 @@ class TrainResult:
         history: Every member's epochs, in order.
         best_epochs: Per member, the epoch whose weights were kept.
         temperature: Fitted temperature (1 when not calibrated).
-        n_train, n_val: Rows of the splits.
+        n_train, n_val: Rows of the splits (``n_train`` with the extra rows).
+        n_extra: Extra training-only rows (:func:`train` ``extra``).
         test: Metrics on the test set.
         test_labels, test_probabilities: What the metrics were computed from (for plots).
         operating_point: With ``operating_specificity``: the threshold chosen on the
@@ -223,6 +224,7 @@ class TrainResult:
     test_labels: npt.NDArray[np.bool_] = field(repr=False)
     test_probabilities: npt.NDArray[np.float64] = field(repr=False)
     operating_point: OperatingPoint | None = None
+    n_extra: int = 0
 
 
 @dataclass(frozen=True)
@@ -314,23 +316,60 @@ def check_same_labeler(data: LabelledData, test_data: LabelledData) -> None:
         )
 
 
+def check_extra(data: LabelledData, test_data: LabelledData, extra: LabelledData) -> None:
+    """Refuse extra training rows of another motion or features, labelled with other
+    settings than ``data``, or sharing samples with the training or test data."""
+    if (extra.motion, extra.feature_names) != (data.motion, data.feature_names):
+        raise CaptrainError(
+            f"extra_data: a {extra.motion} dataset of features {list(extra.feature_names)}, "
+            f"the data is {data.motion} of {list(data.feature_names)}"
+        )
+    for other, name in ((data, "data"), (test_data, "test_data")):
+        shared = np.intersect1d(extra.sample_ids, other.sample_ids)
+        if len(shared):
+            raise CaptrainError(
+                f"extra_data: {len(shared)} of its samples are also in {name} (e.g. "
+                f"{shared[0]}; a sample_id holds the generation seed): generate extra data "
+                "with another seed= than the training and test data"
+            )
+    if data.labeler_settings is not None and extra.labeler_settings is not None:
+        found = settings_differences(data.labeler_settings, extra.labeler_settings)
+        if found:
+            path, old, new = found[0]
+            raise CaptrainError(
+                f"extra_data: labelled with {'.'.join(path)}={short_repr(new)}, data with "
+                f"{short_repr(old)}: extra rows must come from the labeler the data came "
+                "from (generate them with the same settings)"
+            )
+
+
 def train(
     settings: TrainSettings,
     data: LabelledData,
     test_data: LabelledData,
     on_epoch: EpochCallback | None = None,
+    extra: LabelledData | None = None,
 ) -> TrainResult:
-    """Split ``data`` by ``sample_id`` hash, train, calibrate and evaluate on ``test_data``."""
+    """Split ``data`` by ``sample_id`` hash, train, calibrate and evaluate on ``test_data``.
+
+    ``extra`` rows (e.g. a boundary-focused dataset, :mod:`captrain.focus`) join the
+    training split only: the validation split (early stopping, calibration, the operating
+    point) stays a uniform sample of ``data``, and ``train_fraction`` applies to ``data``
+    alone. The input normalisation is fitted on the training split with them."""
     if test_data.feature_names != data.feature_names:
         raise CaptrainError(
             f"test features {test_data.feature_names} differ from {data.feature_names}"
         )
     check_test_is_separate(data, test_data)
+    if extra is not None:
+        check_extra(data, test_data, extra)
     if settings.train_fraction != 1.0:
         data = data.subset(subset_mask(data.sample_ids, settings.train_fraction))
     train_split, val_split = split(data, settings.val_fraction)
     if len(train_split) == 0 or len(val_split) == 0:
         raise CaptrainError(f"{len(data)} rows give an empty train or validation split")
+    if extra is not None:
+        train_split = concat([train_split, extra])
     spec = ClassifierSpec(
         data.motion,
         data.feature_names,
@@ -338,8 +377,8 @@ def train(
         tuple(settings.hidden),
         settings.dropout,
         settings.ensemble,
-        touchdown_targets_of(data, settings.touchdown_targets),
-        reason_classes_of(data, settings.reason_targets),
+        touchdown_targets_of(train_split, settings.touchdown_targets),
+        reason_classes_of(train_split, settings.reason_targets),
     )
     with torch.random.fork_rng(devices=[]):  # construction draws initial weights
         torch.manual_seed(settings.seed)
@@ -374,6 +413,7 @@ def train(
         test_labels=test_data.labels,
         test_probabilities=probabilities,
         operating_point=chosen,
+        n_extra=0 if extra is None else len(extra),
     )
 
 

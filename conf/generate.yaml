@@ -22,6 +22,12 @@ reuse: null               # a dataset of these settings with a budget at most th
 max_in_flight: null       # [-] Ray tasks in flight; null: 2x the cluster's CPUs
 progress: true            # progress bar (samples, rate, ETA) on stderr
 
+focus:                    # boundary-focused sampling (captrain/focus.py); for extra training rows only
+  model: null             # null: uniform; models:/capturability-<motion>@champion, or a model folder
+  candidates: 4           # [-] problems drawn per sample kept
+  rule: weighted          # weighted: drawn with weights p(1-p) | nearest: p nearest 0.5
+  tracking_uri: null      # registry of a models:/ URI; null: mlflow.tracking_uri
+
 ray:
   address: null           # null: Ray in this process; auto: this node's cluster; ray://host:10001
   num_cpus: null          # CPUs of the in-process Ray; null: all

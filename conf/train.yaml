@@ -10,6 +10,7 @@ defaults:
 motion: zero_step         # zero_step | one_step_foot | one_step_palm_same | one_step_palm_opposite | all
 data: ???                 # dataset folder <data>/<motion>/ (train + validation by sample_id hash)
 test_data: ???            # separately seeded test dataset <test_data>/<motion>/
+extra_data: []            # dataset folders for training rows only (e.g. cap-generate focus.model=...)
 hidden: [256, 256, 256]   # [-] units of the hidden ReLU layers (original code: 3 layers of 160-256)
 dropout: 0.1              # [-] between layers (paper)
 learning_rate: 5.0e-5     # [-] Adam (paper)

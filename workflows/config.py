@@ -117,6 +117,28 @@ class RayConfig:
 
 
 @dataclass
+class FocusConfig:
+    """Boundary-focused sampling (:mod:`captrain.focus`): keep, of every ``candidates``
+    problems drawn, one the model is unsure of; off while ``model`` is ``null``.
+
+    Attributes:
+        model: Classifier of the motion generated: a registry URI
+            (``models:/capturability-one_step_foot@champion``) or a model folder (a shipped
+            ``models/<motion>``, or a dataset's ``<out>/<motion>/_focus_model`` copy);
+            ``null``: uniform sampling.
+        candidates: Problems drawn per sample kept (>= 2) [-].
+        rule: ``weighted`` (drawn with weights ``p (1 - p)``) or ``nearest`` (``p`` nearest
+            0.5).
+        tracking_uri: Registry of a ``models:/`` URI; ``null``: ``mlflow.tracking_uri``.
+    """
+
+    model: str | None = None
+    candidates: int = 4
+    rule: str = "weighted"
+    tracking_uri: str | None = None
+
+
+@dataclass
 class MlflowConfig:
     """Where the generation run is tracked.
 
@@ -157,6 +179,8 @@ class GenerateConfig:
             again (:mod:`capgen.reuse`); ``null``: label every sample.
         max_in_flight: Ray tasks in flight at most (``null``: twice the cluster's CPUs).
         progress: Show the progress bar.
+        focus: Boundary-focused sampling (off by default); a focused dataset is for extra
+            training rows only (``cap-train extra_data=[...]``).
         ray: Ray settings.
         mlflow: MLflow settings.
     """
@@ -175,6 +199,7 @@ class GenerateConfig:
     reuse: str | None = None
     max_in_flight: int | None = None
     progress: bool = True
+    focus: FocusConfig = field(default_factory=FocusConfig)
     ray: RayConfig = field(default_factory=RayConfig)
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
@@ -253,6 +278,10 @@ class TrainConfig:
         data: Dataset folder (``<data>/<motion>/``), split into train/validation by
             ``sample_id`` hash.
         test_data: Separately seeded test dataset folder (``<test_data>/<motion>/``).
+        extra_data: Dataset folders whose rows join the training split only, never the
+            validation split or the test (e.g. boundary-focused ones, ``cap-generate
+            focus.model=...``); of the same labeler settings, with other seeds than
+            ``data`` and ``test_data``. With ``motion=all`` a folder may hold some motions.
         hidden: Units of each hidden ReLU layer [-].
         dropout: Dropout between layers [-].
         learning_rate: Adam step size [-].
@@ -303,6 +332,7 @@ class TrainConfig:
     motion: str = "zero_step"
     data: str = MISSING
     test_data: str = MISSING
+    extra_data: list[str] = field(default_factory=list)
     hidden: list[int] = field(default_factory=lambda: [256, 256, 256])
     dropout: float = 0.1
     learning_rate: float = 5e-5

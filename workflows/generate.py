@@ -18,7 +18,7 @@ import json
 import math
 import warnings
 from collections.abc import Mapping
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +54,11 @@ from capgen.generation import (
 from capgen.kinodynamics.optimizer import KinoDynamicSettings
 from capgen.shards import MANIFEST_NAME, file_sha256
 from capgen.tracking import default_tracking_uri, sqlite_path
+from captrain.errors import CaptrainError
+from captrain.focus import MANIFEST_KEY as FOCUS_MANIFEST_KEY
+from captrain.focus import FocusError, focused_sampler, manifest_record, save_focus_copy
+from captrain.inference import CapturabilityModel
+from captrain.model import CapturabilityClassifier
 from workflows.config import CONF_DIR, GenerateConfig, RayConfig, robot_config_of
 
 
@@ -162,6 +167,9 @@ def run(
             f"max_in_flight: {cfg.max_in_flight} is not >= 1; e.g. max_in_flight=4, or null "
             "for twice the cluster's CPUs"
         )
+    focus = focus_of(cfg, settings, sampler, featuriser)
+    if focus is not None:
+        sampler = focus.sampler
     # a source to reuse and the output folders are checked (read only) before anything: a
     # bad one leaves no folder, no store and no run
     check_reuse_sources(settings, cfg.out, cfg.reuse, sampler, featuriser)
@@ -173,7 +181,65 @@ def run(
     # The folders are locked first: a second driver on them is refused before it starts Ray,
     # opens a run or ends the live driver's run as stale.
     with folder_locks(cfg.out, [s.motion for s in settings]):
-        return _run_locked(cfg, settings, uri, experiment_id, run_name, sampler, featuriser)
+        return _run_locked(cfg, settings, uri, experiment_id, run_name, sampler, featuriser, focus)
+
+
+@dataclass(frozen=True)
+class Focus:
+    """A focused generation's sampler, model and manifest record (:mod:`captrain.focus`)."""
+
+    sampler: Sampler
+    classifier: CapturabilityClassifier
+    record: dict[str, Any]
+
+
+def focus_of(
+    cfg: GenerateConfig,
+    settings: list[GenerationSettings],
+    sampler: Sampler | None,
+    featuriser: Featuriser | None,
+) -> Focus | None:
+    """The focused sampler of ``cfg.focus`` (``None`` while ``focus.model`` is null).
+
+    The model is loaded without the shipped fallback (a registry URI the registry cannot
+    resolve is an error: a dataset must not be focused by another model than the one
+    named) and must be of the one motion generated."""
+    if cfg.focus.model is None:
+        return None
+    if len(settings) != 1:
+        raise FocusError(
+            f"focus.model: a focused generation labels the one motion of its model, not "
+            f"motion={cfg.motion}; run cap-generate motion=<motion> per motion"
+        )
+    motion = settings[0].motion
+    try:
+        model = CapturabilityModel.load(
+            cfg.focus.model,
+            tracking_uri=cfg.focus.tracking_uri or cfg.mlflow.tracking_uri,
+            fallback=False,
+        )
+    except CaptrainError as e:
+        raise FocusError(f"focus.model: {e}") from e
+    focused = focused_sampler(
+        sampler or default_sampler(),
+        featuriser or default_featuriser(),
+        motion,
+        model.classifier,
+        cfg.focus.candidates,
+        cfg.focus.rule,
+    )
+    record = manifest_record(model, cfg.focus.candidates, cfg.focus.rule, cfg.focus.model)
+    return Focus(focused, model.classifier, record)
+
+
+def _kept_focus_record(motion_dir: Path, record: dict[str, Any]) -> dict[str, Any]:
+    """The focus record of a dataset resumed with the same model (e.g. from its copy
+    beside the shards) is the first run's: where the model came from stays recorded."""
+    with contextlib.suppress(OSError, ValueError):
+        previous = json.loads((motion_dir / MANIFEST_NAME).read_text()).get(FOCUS_MANIFEST_KEY)
+        if isinstance(previous, dict) and previous.get("model_sha256") == record["model_sha256"]:
+            return previous
+    return record
 
 
 def _run_locked(
@@ -184,12 +250,30 @@ def _run_locked(
     run_name: str,
     sampler: Sampler | None,
     featuriser: Featuriser | None,
+    focus: Focus | None = None,
 ) -> GenerationSummary:
     """:func:`run` once the folders are locked: Ray, the MLflow run, the generation."""
+    extra: dict[str, Any] = {
+        "generate_config": _plain_config(cfg),
+        "generate_motions": [s.motion for s in settings],
+    }
+    if focus is not None:
+        motion_dir = Path(cfg.out) / settings[0].motion
+        save_focus_copy(focus.classifier, motion_dir)
+        extra[FOCUS_MANIFEST_KEY] = _kept_focus_record(motion_dir, focus.record)
     started_ray = connect_ray(cfg.ray)
     try:
         with mlflow.start_run(experiment_id=experiment_id, run_name=run_name) as run:
             mlflow.log_params(_params(cfg))
+            if focus is not None:
+                resolved = focus.record["resolved"]
+                mlflow.set_tags(
+                    {
+                        "focus.model_sha256": focus.record["model_sha256"],
+                        "focus.model_location": str(resolved["location"]),
+                        "focus.model_version": str(resolved["version"]),
+                    }
+                )
             ended = end_stale_runs(uri, experiment_id, cfg, run.info.run_id)
             if ended:
                 mlflow.set_tag("capgen.resumes_runs", ",".join(ended))
@@ -201,10 +285,7 @@ def _run_locked(
                     featuriser=featuriser,
                     max_in_flight=cfg.max_in_flight,
                     progress=cfg.progress,
-                    manifest_extra={
-                        "generate_config": _plain_config(cfg),
-                        "generate_motions": [s.motion for s in settings],
-                    },
+                    manifest_extra=extra,
                     lock=False,
                     reuse=cfg.reuse,
                 )
@@ -384,8 +465,16 @@ def _absolute(cfg: GenerateConfig, cwd: Path) -> GenerateConfig:
         cfg,
         out=str((cwd / cfg.out).resolve()),
         reuse=None if cfg.reuse is None else str((cwd / cfg.reuse).resolve()),
+        focus=replace(cfg.focus, model=_absolute_model(cfg.focus.model, cwd)),
         mlflow=replace(cfg.mlflow, tracking_uri=uri),
     )
+
+
+def _absolute_model(model: str | None, cwd: Path) -> str | None:
+    """A model folder made absolute against ``cwd``; a ``models:/`` URI unchanged."""
+    if model is None or model.startswith("models:/"):
+        return model
+    return str((cwd / model).resolve())
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="generate")
@@ -416,6 +505,7 @@ __all__ = [
     "default_tracking_uri",
     "end_stale_runs",
     "ensure_experiment",
+    "focus_of",
     "generation_settings",
     "log_generation_summary",
     "main",

@@ -39,8 +39,8 @@ from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
 
 from capgen.capture.problem import MOTIONS
-from capgen.shards import INCOMPLETE_REASON
-from captrain.data import LabelledData, load_motion, motion_dir_of
+from capgen.shards import INCOMPLETE_REASON, MANIFEST_NAME, file_sha256
+from captrain.data import LabelledData, concat, load_motion, motion_dir_of
 from captrain.errors import CaptrainError, InvalidDatasetError
 from captrain.inference import CapturabilityModel
 from captrain.metrics import classification_report
@@ -60,6 +60,7 @@ from captrain.train import (
     EpochLog,
     TrainResult,
     TrainSettings,
+    check_extra,
     check_same_labeler,
     check_test_is_separate,
     train,
@@ -170,8 +171,14 @@ def run(cfg: TrainConfig, *, tags: Mapping[str, str] | None = None) -> list[Moti
     check_run_settings(cfg)
     data = {m: _load_training_data(cfg, m) for m in motions}  # validates first
     tests = {m: load_motion(Path(cfg.test_data), m) for m in motions}
+    extras = {m: _load_extra_data(cfg, m, len(motions) > 1) for m in motions}
     for motion, test in tests.items():  # all refused before any run
+        for name, labelled in (("data", data[motion]), ("test_data", test)):
+            check_not_focused(name, labelled)
         check_test_is_separate(data[motion], test)
+        extra = extras[motion]
+        if extra is not None:
+            check_extra(data[motion], test, extra)
         if not cfg.allow_labeler_mismatch:
             check_same_labeler(data[motion], test)
         samples = len(test) + test.dropped_null
@@ -202,8 +209,8 @@ def run(cfg: TrainConfig, *, tags: Mapping[str, str] | None = None) -> list[Moti
             with mlflow.start_run(
                 experiment_id=experiment_id, run_name=f"train-{motion}", nested=True, tags=tags
             ) as child:
-                _log_datasets(cfg, data[motion], tests[motion])
-                outcome = _train_motion(cfg, settings, data[motion], tests[motion])
+                _log_datasets(cfg, data[motion], tests[motion], extras[motion])
+                outcome = _train_motion(cfg, settings, data[motion], tests[motion], extras[motion])
                 outcomes.append(replace(outcome, run_id=child.info.run_id))
     return outcomes
 
@@ -223,17 +230,68 @@ def _load_training_data(cfg: TrainConfig, motion: str) -> LabelledData:
         raise
 
 
-def _log_datasets(cfg: TrainConfig, data: LabelledData, test: LabelledData) -> None:
-    """The training and test folders as the run's dataset inputs (contexts ``training`` and
-    ``testing``): the datasets the generation runs logged, so lineage links the runs."""
-    for root, labelled, context in ((cfg.data, data, "training"), (cfg.test_data, test, "testing")):
+def _load_extra_data(cfg: TrainConfig, motion: str, several: bool) -> LabelledData | None:
+    """The ``motion`` rows of every ``cfg.extra_data`` folder, joined (validated like the
+    data; ``None`` without extra folders). Training several motions, a folder without this
+    one is passed over; training one, it is an error."""
+    parts = []
+    for root in cfg.extra_data:
+        if several and not _has_motion(Path(root), motion):
+            continue
+        parts.append(load_motion(Path(root), motion, finished_only=cfg.allow_incomplete_data))
+    return concat(parts) if parts else None
+
+
+def _has_motion(root: Path, motion: str) -> bool:
+    try:
+        motion_dir_of(root, motion)
+    except CaptrainError:
+        return False
+    return True
+
+
+def check_not_focused(name: str, data: LabelledData) -> None:
+    """Refuse a boundary-focused dataset (:mod:`captrain.focus`) as training or test data:
+    its validation split and its test metrics would be those of the boundary, not of the
+    problems the planner meets."""
+    if data.focus is not None:
+        raise CaptrainError(
+            f"{name}: the {data.motion} dataset is boundary-focused (its manifest's 'focus' "
+            f"entry: model {str(data.focus.get('model'))!r}); a validation split or a test "
+            "on it is biased towards the boundary: pass it as extra_data=[...] (training rows "
+            "only) with uniform data= and test_data="
+        )
+
+
+def _log_datasets(
+    cfg: TrainConfig,
+    data: LabelledData,
+    test: LabelledData,
+    extra: LabelledData | None = None,
+) -> None:
+    """The training, extra and test folders as the run's dataset inputs (contexts
+    ``training``, ``training-extra`` and ``testing``): the datasets the generation runs
+    logged, so lineage links the runs."""
+    inputs = [(cfg.data, data, "training"), (cfg.test_data, test, "testing")]
+    if extra is not None:
+        inputs += [(root, extra, "training-extra") for root in cfg.extra_data]
+    for root, labelled, context in inputs:
+        if context == "training-extra" and not _has_motion(Path(root), labelled.motion):
+            continue
         folder = motion_dir_of(Path(root), labelled.motion)
-        dataset = manifest_dataset(folder, labelled.motion, labelled.manifest_sha256)
+        sha = labelled.manifest_sha256
+        if context == "training-extra":
+            sha = file_sha256(folder / MANIFEST_NAME)
+        dataset = manifest_dataset(folder, labelled.motion, sha)
         mlflow.log_input(dataset, context=context)
 
 
 def _train_motion(
-    cfg: TrainConfig, settings: TrainSettings, data: LabelledData, test: LabelledData
+    cfg: TrainConfig,
+    settings: TrainSettings,
+    data: LabelledData,
+    test: LabelledData,
+    extra: LabelledData | None = None,
 ) -> MotionOutcome:
     """Inside the active child run: train, log everything, register, promote."""
     mlflow.log_params(_params(cfg) | {"motion": data.motion})
@@ -248,7 +306,14 @@ def _train_motion(
         }
     )
     mlflow.set_tag("dataset_complete", str(data.complete).lower())
-    result = train(settings, data, test, on_epoch=_epoch_logger(settings.ensemble, data.motion))
+    if extra is not None:
+        mlflow.log_metrics(
+            {"rows_extra": len(extra), "rows_extra_dropped_null": extra.dropped_null}
+        )
+        mlflow.set_tag("extra_content_sha256", extra.content_sha256)
+    result = train(
+        settings, data, test, on_epoch=_epoch_logger(settings.ensemble, data.motion), extra=extra
+    )
     mlflow.log_metrics(
         result.test.as_metrics()
         | {
@@ -398,6 +463,7 @@ def absolute(cfg: TrainConfig, cwd: Path) -> TrainConfig:
         cfg,
         data=str((cwd / cfg.data).resolve()),
         test_data=str((cwd / cfg.test_data).resolve()),
+        extra_data=[str((cwd / root).resolve()) for root in cfg.extra_data],
         mlflow=replace(cfg.mlflow, tracking_uri=uri),
     )
 

@@ -47,6 +47,8 @@ from capgen.shards import (
     read_manifest,
     validate_dataset,
 )
+from captrain.focus import MANIFEST_KEY as FOCUS_MANIFEST_KEY
+from captrain.focus import FocusError, sampler_from_manifest
 from workflows.config import CONF_DIR, GenerateConfig, ValidateConfig
 from workflows.generate import (
     absolute_tracking_uri,
@@ -195,26 +197,32 @@ def repair(
                 "a motion folder must be named after its motion"
             )
         settings = settings_from_manifest(manifest)
-        digest = config_hash(settings, sampler, featuriser)
+        # a focused dataset is resampled by the model copy beside its shards
+        try:
+            folder_sampler = sampler_from_manifest(folder, manifest, sampler, featuriser)
+        except FocusError as e:
+            raise GenerationError(f"cannot repair {folder}: {e}") from e
+        digest = config_hash(settings, folder_sampler, featuriser)
         if digest != manifest.get("config_hash"):
             raise GenerationError(
                 f"cannot repair {folder}: its config hashes to {digest} with this code, the "
                 f"manifest records {manifest.get('config_hash')} (the labeler's settings or "
                 "code changed); generate the dataset anew into another out"
             )
-        keys = ("generate_config", "generate_motions")  # what cap-generate wrote beside
+        # what cap-generate wrote beside
+        keys = ("generate_config", "generate_motions", FOCUS_MANIFEST_KEY)
         extra: dict[str, Any] = {k: manifest[k] for k in keys if k in manifest}
-        plans.append((folder, settings, extra))
+        plans.append((folder, settings, extra, folder_sampler))
     summaries = []
     with folder_locks(root, [f.name for f in folders]) if lock else contextlib.nullcontext():
-        for folder, settings, extra in plans:  # each folder with its own config
+        for folder, settings, extra, folder_sampler in plans:  # each with its own config
             for path in by_folder[folder]:
                 path.unlink(missing_ok=True)
             summaries.append(
                 generate(
                     [settings],
                     root,
-                    sampler=sampler,
+                    sampler=folder_sampler,
                     featuriser=featuriser,
                     progress=progress,
                     manifest_extra=extra,
