@@ -14,7 +14,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from model_fixtures import train_small_champion
+from omegaconf import OmegaConf
 from ray_fixtures import ray_session, standin_sampler
 
 from capgen.generation import GenerationError, default_featuriser
@@ -38,6 +40,7 @@ from workflows import generate as generate_cli
 from workflows import train as train_cli
 from workflows import validate as validate_cli
 from workflows.config import (
+    CONF_DIR,
     FocusConfig,
     GenerateConfig,
     MlflowConfig,
@@ -282,3 +285,23 @@ def test_a_focused_generation_refuses_motion_all_and_a_model_of_another_motion(
             )
         )
     assert not (tmp_path / "out").exists()
+
+
+def test_the_readme_overrides_compose_into_the_schemas() -> None:
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        generate = compose(
+            "generate",
+            overrides=[
+                "motion=one_step_foot",
+                "focus.model=models:/capturability-one_step_foot@champion",
+                "focus.candidates=8",
+            ],
+        )
+        trained = compose(
+            "train", overrides=["data=/d", "test_data=/t", "extra_data=[/data/focused,/f-2]"]
+        )
+        default = compose("generate")
+    focus = OmegaConf.to_object(generate).focus  # type: ignore[union-attr]
+    assert focus == FocusConfig("models:/capturability-one_step_foot@champion", 8, "weighted")
+    assert OmegaConf.to_object(trained).extra_data == ["/data/focused", "/f-2"]  # type: ignore[union-attr]
+    assert OmegaConf.to_object(default).focus == FocusConfig()  # type: ignore[union-attr]
