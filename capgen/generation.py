@@ -1097,6 +1097,8 @@ def _run(
     total = sum(s.rows for p in plans for s in p.specs)
     done_rows = sum(r.rows for p in plans for r in p.records.values())
     settings_refs = {id(p): ray.put(p.settings) for p in plans}
+    # put once: a sampler may carry a model's weights (captrain.focus), hundreds of KB
+    sampler_ref = ray.put(sampler)
     in_flight: dict[ray.ObjectRef, tuple[_MotionPlan, ShardSpec]] = {}
     computed = 0
     failed: list[_FailedShard] = []
@@ -1119,7 +1121,7 @@ def _run(
                     spec,
                     str(plan.motion_dir),
                     settings_refs[id(plan)],
-                    sampler,
+                    sampler_ref,
                     featuriser,
                 )
                 in_flight[ref] = (plan, spec)

@@ -24,6 +24,7 @@ import contextlib
 import hashlib
 import json
 import os
+import shutil
 import uuid
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -288,10 +289,15 @@ def fsync_dir(folder: Path) -> None:
 
 
 def remove_stale_temporaries(folder: Path) -> list[Path]:
-    """Delete the ``.tmp-*`` files a killed writer left in ``folder``; returns them."""
+    """Delete the ``.tmp-*`` files and folders (e.g. a focus model copy being written,
+    :func:`captrain.focus.save_focus_copy`) a killed writer left in ``folder``; returns
+    them."""
     stale = sorted(folder.glob(f"{TMP_PREFIX}*")) if folder.is_dir() else []
     for path in stale:
-        path.unlink(missing_ok=True)
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
     return stale
 
 

@@ -10,9 +10,12 @@ probability of capture ``p``, and keeps one of them:
 - ``rule="nearest"``: the one with ``p`` nearest 0.5.
 
 Only the kept problem is labelled, so a focused sample costs one labelling like a uniform
-one (scoring the candidates costs microseconds). Simulated on the one-step foot's labelled
-100k (docs/results.md, "Boundary-focused rows"), a set with focused rows added matched a
-uniform set 1.4 to more than 2.2 times its size.
+one (drawing and scoring the candidates is cheap beside it). The lever was simulated, not
+measured with new samples: on the one-step foot's labelled 100k (docs/results.md, "One-step
+foot: rows chosen near the boundary, simulated on the labelled 100k"), rows picked from the
+already labelled pool by a model trained on a uniform base made a set that matched a uniform
+one 1.4 to more than 2.2 times its size, counting every label (base included; one seed
+each).
 
 A focused dataset is *biased towards the boundary*: its captured fraction and a classifier's
 accuracy on it are not those of the default distribution. Train on it as extra training rows
@@ -20,24 +23,24 @@ only (``cap-train extra_data=[...]``, :func:`captrain.train.train` ``extra``), a
 and test on uniform data.
 
 Determinism and identity: the candidates come from the shard's own generator, the classifier
-runs on one thread, and the choice draws from the same generator, so a shard is the same on
-every run. The classifier's identity (:func:`classifier_sha256`: its spec and every weight)
-is part of the sampler's name and so of the dataset's config hash: another model makes
-another dataset, which the folder of this one refuses. ``cap-generate`` saves the model
-beside the shards (:data:`FOCUS_MODEL_DIR`) and records it in the manifest
-(:data:`MANIFEST_KEY`), so that ``cap-validate repair=true`` can rebuild exactly the same
-sampler, and a later resume can name the copy (``focus.model=<out>/<motion>/_focus_model``)
-when the registry's alias has moved on.
+runs in float64 (:class:`Float64Network`), and the choice draws from the same generator, so
+a shard is the same on every run and every worker. The classifier's identity
+(:func:`classifier_sha256`: its spec and every weight) is part of the sampler's name and so
+of the dataset's config hash: another model makes another dataset, which the folder of this
+one refuses. ``cap-generate`` saves the model beside the shards (:data:`FOCUS_MODEL_DIR`) and
+records it in the manifest (:data:`MANIFEST_KEY`), so that ``cap-validate repair=true`` can
+rebuild exactly the same sampler, and a later resume can name the copy
+(``focus.model=<out>/<motion>/_focus_model``) when the registry's alias has moved on.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
-import tempfile
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+import uuid
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -45,15 +48,18 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import torch
+from scipy.special import expit
 
 from capgen.capture.problem import CaptureProblem
 from capgen.generation import Featuriser, Sampler
 from capgen.robot import RobotModel
+from capgen.shards import TMP_PREFIX, fsync_dir, make_dirs_durable
 from captrain.errors import CaptrainError
 from captrain.inference import CapturabilityModel
 from captrain.model import (
+    PROBABILITY_EPS,
     CapturabilityClassifier,
-    FrozenClassifier,
+    frozen_layers,
     load_classifier,
     save_classifier,
 )
@@ -64,6 +70,8 @@ RULES = ("weighted", "nearest")
 FOCUS_MODEL_DIR = "_focus_model"
 #: Manifest entry that records the focus (:func:`manifest_record`).
 MANIFEST_KEY = "focus"
+#: How the candidates are scored (part of the config hash: a change of it changes samples).
+SCORING = "float64-v1"
 #: Floor of the weights ``p (1 - p)``: a pool the model is sure of everywhere is drawn from
 #: uniformly instead of failing on zero weights.
 WEIGHT_FLOOR = 1e-12
@@ -108,15 +116,67 @@ def choose_focused(
 
 
 @dataclass(frozen=True)
+class Float64Network:
+    """A classifier's calibrated probability of capture computed in float64 (numpy).
+
+    The same function as :class:`~captrain.model.FrozenClassifier` (normalisation, ReLU
+    layers, the members' mean probability, the temperature), but in double precision: float32
+    layers give probabilities that differ in the 7th or 8th digit between CPUs of other
+    vector units (measured: 173 of 4,000 rows, up to 6e-8, with ``ATEN_CPU_CAPABILITY``
+    default against avx2), which could flip a focused choice between two workers; in
+    float64 they differ by about 1e-16, far below any draw's resolution that matters.
+    """
+
+    mean: npt.NDArray[np.float64]
+    std: npt.NDArray[np.float64]
+    temperature: float
+    members: tuple[tuple[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]], ...], ...]
+
+    @classmethod
+    def of(cls, classifier: CapturabilityClassifier) -> Float64Network:
+        """The float64 copy of ``classifier``'s weights (its capture output only)."""
+        with torch.no_grad():
+            members = tuple(
+                tuple((w.double().numpy().copy(), b.double().numpy().copy()) for w, b in layers)
+                for layers in (frozen_layers(m) for m in classifier.members)
+            )
+            return cls(
+                classifier.mean.detach().double().numpy().copy(),
+                classifier.std.detach().double().numpy().copy(),
+                float(classifier.temperature),
+                members,
+            )
+
+    def predict_proba(self, features: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Calibrated probability of capture of each row of ``features`` ``(n, d)``."""
+        z = (np.atleast_2d(np.asarray(features, dtype=np.float64)) - self.mean) / self.std
+        logits = []
+        for layers in self.members:
+            h = z
+            for weight_t, bias in layers[:-1]:
+                h = np.maximum(h @ weight_t + bias, 0.0)
+            weight_t, bias = layers[-1]
+            logits.append((h @ weight_t + bias)[:, 0])
+        if len(logits) == 1:
+            logit = logits[0]
+        else:
+            p = np.clip(
+                np.mean(expit(np.stack(logits)), axis=0), PROBABILITY_EPS, 1 - PROBABILITY_EPS
+            )
+            logit = np.log(p) - np.log1p(-p)
+        return np.asarray(expit(logit / self.temperature), dtype=np.float64)
+
+
+@dataclass(frozen=True)
 class FocusedProblems:
     """``sample_problems`` of a focused :class:`~capgen.generation.Sampler` (picklable: Ray
-    ships it to every worker with the classifier's frozen weights).
+    ships it to every worker with the classifier's weights).
 
     Attributes:
         base: The sampler the candidates come from, ``(robot, motion, n, rng) -> problems``.
         features: ``problems -> (n, d)`` features, the model's inputs.
         motion: The one motion this sampler serves (its model's).
-        model: Inference copy of the focus classifier.
+        model: Float64 copy of the focus classifier.
         candidates: Candidates drawn per problem kept (>= 2).
         rule: One of :data:`RULES`.
     """
@@ -124,7 +184,7 @@ class FocusedProblems:
     base: Callable[[RobotModel, str, int, np.random.Generator], Sequence[CaptureProblem]]
     features: Callable[[Sequence[CaptureProblem]], np.ndarray]
     motion: str
-    model: FrozenClassifier
+    model: Float64Network
     candidates: int
     rule: str
 
@@ -141,22 +201,9 @@ class FocusedProblems:
         pool = list(self.base(robot, motion, n * self.candidates, rng))
         if len(pool) != n * self.candidates:
             raise FocusError(f"the base sampler gave {len(pool)} of {n * self.candidates}")
-        with _one_thread():
-            p = self.model.predict_proba(np.asarray(self.features(pool), dtype=float))
+        p = self.model.predict_proba(np.asarray(self.features(pool), dtype=float))
         chosen = choose_focused(p.reshape(n, self.candidates), self.rule, rng)
         return [pool[i * self.candidates + int(j)] for i, j in enumerate(chosen)]
-
-
-@contextmanager
-def _one_thread() -> Iterator[None]:
-    """Torch on one intra-op thread inside the block (a Ray worker already has one; a
-    driver-side call must not change its caller's setting)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
 
 
 def focused_sampler(
@@ -193,12 +240,17 @@ def focused_sampler(
             f"focus.model: the model takes {list(classifier.spec.feature_names)}, the "
             f"featuriser gives {list(expected)}; retrain it on data of these features"
         )
-    identity = {"candidates": candidates, "rule": rule, "model": classifier_sha256(classifier)}
+    identity = {
+        "candidates": candidates,
+        "rule": rule,
+        "model": classifier_sha256(classifier),
+        "scoring": SCORING,
+    }
     problems = FocusedProblems(
         base.sample_problems,
         featuriser.problem_features,
         motion,
-        FrozenClassifier(classifier.eval()),
+        Float64Network.of(classifier.eval()),
         candidates,
         rule,
     )
@@ -226,25 +278,47 @@ def manifest_record(
 
 
 def save_focus_copy(classifier: CapturabilityClassifier, motion_dir: Path) -> Path:
-    """Save ``classifier`` as ``motion_dir/_focus_model`` (written beside it, then renamed,
-    so that a killed run leaves the old copy or the new one, not half of one); an identical
-    copy already there is kept."""
-    target = Path(motion_dir) / FOCUS_MODEL_DIR
+    """Save ``classifier`` as ``motion_dir/_focus_model`` and return that folder.
+
+    A copy of the same model already there is kept; a readable copy of another model is
+    refused (the folder was focused by that one); an unreadable one is replaced. The copy is
+    written under a temporary name (``.tmp-focus-*``, removed by the next run's
+    :func:`capgen.shards.remove_stale_temporaries` if this one is killed), fsynced and
+    renamed into place.
+
+    Raises:
+        FocusError: the folder holds a readable copy of another model.
+    """
+    motion_dir = Path(motion_dir)
+    target = motion_dir / FOCUS_MODEL_DIR
     wanted = classifier_sha256(classifier)
-    if target.is_dir():
-        try:
-            if classifier_sha256(load_classifier(target)) == wanted:
-                return target
-        except Exception:  # unreadable: replaced below
-            pass
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-focus-", dir=target.parent))
-    save_classifier(classifier, tmp)
-    old = target.with_name(f".tmp-old-{FOCUS_MODEL_DIR}")
     if target.exists():
-        shutil.rmtree(old, ignore_errors=True)
+        try:
+            found: str | None = classifier_sha256(load_classifier(target))
+        except Exception:  # unreadable (half written by hand, truncated): replaced below
+            found = None
+        if found == wanted:
+            return target
+        if found is not None:
+            raise FocusError(
+                f"{target}: holds focus model {found[:12]}, not the {wanted[:12]} asked for: "
+                f"this dataset was focused by that model; resume it with "
+                f"focus.model={target}, or generate into another out"
+            )
+    make_dirs_durable(motion_dir)
+    token = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp = motion_dir / f"{TMP_PREFIX}focus-{token}"
+    tmp.mkdir()
+    save_classifier(classifier, tmp)
+    for path in tmp.iterdir():
+        with path.open("rb") as stream:
+            os.fsync(stream.fileno())
+    fsync_dir(tmp)
+    old = motion_dir / f"{TMP_PREFIX}old-focus-{token}"
+    if target.exists():
         target.rename(old)
     tmp.rename(target)
+    fsync_dir(motion_dir)
     shutil.rmtree(old, ignore_errors=True)
     return target
 
@@ -271,7 +345,7 @@ def sampler_from_manifest(
     copy = Path(motion_dir) / str(record.get("copy", FOCUS_MODEL_DIR))
     try:
         classifier = load_classifier(copy)
-    except (OSError, ValueError, RuntimeError, CaptrainError) as e:
+    except Exception as e:  # whatever a broken copy raises (KeyError of a bad spec.json, ...)
         raise FocusError(
             f"{copy}: the focus model of this dataset cannot be read ({type(e).__name__}: {e}); "
             "restore it (it is the model the manifest's 'focus' entry names) or generate anew"

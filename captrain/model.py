@@ -29,7 +29,9 @@ from captrain.errors import CaptrainError
 
 WEIGHTS_FILE = "classifier.pt"
 SPEC_FILE = "spec.json"
-_EPS = 1e-7
+#: An ensemble's mean probability is clipped to ``[eps, 1 - eps]`` before its logit.
+PROBABILITY_EPS = 1e-7
+_EPS = PROBABILITY_EPS
 
 
 @dataclass(frozen=True)
@@ -174,7 +176,7 @@ class FrozenClassifier:
             self._mean = classifier.mean.detach().clone()
             self._std = classifier.std.detach().clone()
             self._temperature = float(classifier.temperature)
-            self._members = tuple(_frozen_layers(member) for member in classifier.members)
+            self._members = tuple(frozen_layers(member) for member in classifier.members)
 
     @torch.inference_mode()
     def logits(self, x: torch.Tensor) -> torch.Tensor:
@@ -207,7 +209,7 @@ class FrozenClassifier:
         return torch.sigmoid(self.logits(x)).double().numpy()
 
 
-def _frozen_layers(member: nn.Module) -> tuple[tuple[torch.Tensor, torch.Tensor], ...]:
+def frozen_layers(member: nn.Module) -> tuple[tuple[torch.Tensor, torch.Tensor], ...]:
     """``(W^T, b)`` of each ``Linear`` of an :func:`mlp` member, the last one cut to the
     capture logit (output 0); any other layer than ``Linear``, ``ReLU`` and ``Dropout`` (an
     architecture this copy does not know) is refused."""

@@ -332,15 +332,22 @@ def check_extra(data: LabelledData, test_data: LabelledData, extra: LabelledData
                 f"{shared[0]}; a sample_id holds the generation seed): generate extra data "
                 "with another seed= than the training and test data"
             )
-    if data.labeler_settings is not None and extra.labeler_settings is not None:
-        found = settings_differences(data.labeler_settings, extra.labeler_settings)
-        if found:
-            path, old, new = found[0]
-            raise CaptrainError(
-                f"extra_data: labelled with {'.'.join(path)}={short_repr(new)}, data with "
-                f"{short_repr(old)}: extra rows must come from the labeler the data came "
-                "from (generate them with the same settings)"
-            )
+    check_extra_labeler(data, extra, "data")
+
+
+def check_extra_labeler(reference: LabelledData, extra: LabelledData, name: str) -> None:
+    """Refuse extra rows labelled with other labeler or robot settings than ``reference``
+    (called ``name`` in the message); unknown settings are not compared."""
+    if reference.labeler_settings is None or extra.labeler_settings is None:
+        return
+    found = settings_differences(reference.labeler_settings, extra.labeler_settings)
+    if found:
+        path, old, new = found[0]
+        raise CaptrainError(
+            f"extra_data: labelled with {'.'.join(path)}={short_repr(new)}, {name} with "
+            f"{short_repr(old)}: extra rows must come from the labeler the data came "
+            "from (generate them with the same settings)"
+        )
 
 
 def train(

@@ -5,7 +5,9 @@ for real; the problems come from the stand-in sampler of ``ray_fixtures``."""
 
 from __future__ import annotations
 
+import json
 import shutil
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -19,21 +21,30 @@ from model_fixtures import train_small_champion
 from omegaconf import OmegaConf
 from ray_fixtures import ray_session, standin_sampler
 
+from capgen.capture.problem import CaptureProblem
 from capgen.generation import GenerationError, default_featuriser
 from capgen.robot import RobotModel
-from capgen.shards import read_manifest, validate_dataset
+from capgen.shards import MANIFEST_NAME, read_manifest, validate_dataset
 from captrain.data import load_motion
 from captrain.errors import CaptrainError
 from captrain.focus import (
     FOCUS_MODEL_DIR,
     WEIGHT_FLOOR,
+    Float64Network,
     FocusError,
     choose_focused,
     classifier_sha256,
     focused_sampler,
     sampler_from_manifest,
+    save_focus_copy,
 )
-from captrain.model import CapturabilityClassifier, load_classifier, save_classifier
+from captrain.model import (
+    CapturabilityClassifier,
+    ClassifierSpec,
+    FrozenClassifier,
+    load_classifier,
+    save_classifier,
+)
 from captrain.synthetic import write_synthetic_dataset
 from captrain.train import TrainSettings, train
 from workflows import generate as generate_cli
@@ -68,7 +79,7 @@ def _labelled_rows(shard: Path) -> list[dict[str, object]]:
     return table.select(kept).to_pylist()
 
 
-def _p_variance(model: CapturabilityClassifier, problems: list) -> float:  # type: ignore[type-arg]
+def _p_variance(model: CapturabilityClassifier, problems: Sequence[CaptureProblem]) -> float:
     p = model.predict_proba(default_featuriser().problem_features(problems))
     return float(np.mean(p * (1.0 - p)))
 
@@ -102,6 +113,42 @@ def test_the_model_hash_is_its_weights_not_its_file(zero_step_model: tuple[Path,
     with torch.no_grad():
         model.temperature.fill_(float(model.temperature) * 1.01)
     assert classifier_sha256(model) != classifier_sha256(load_classifier(folder))
+
+
+def test_the_focus_network_is_the_classifier_in_float64(
+    zero_step_model: tuple[Path, str],
+) -> None:
+    single = load_classifier(zero_step_model[0])
+    spec = ClassifierSpec(
+        "zero_step", single.spec.feature_names, single.spec.feature_schema_version, (8, 8), 0.1, 3
+    )
+    torch.manual_seed(0)
+    ensemble = CapturabilityClassifier(spec)
+    x = np.random.default_rng(0).normal(size=(500, len(spec.feature_names)))
+    ensemble.set_normalisation(x)
+    with torch.no_grad():
+        ensemble.temperature.fill_(1.7)
+    for classifier in (single, ensemble.eval()):
+        reference = FrozenClassifier(classifier).predict_proba(x)
+        assert np.allclose(Float64Network.of(classifier).predict_proba(x), reference, atol=1e-6)
+
+
+def test_a_copy_of_another_model_is_refused_and_a_broken_one_replaced(
+    zero_step_model: tuple[Path, str], tmp_path: Path
+) -> None:
+    model = load_classifier(zero_step_model[0])
+    copy = save_focus_copy(model, tmp_path)
+    assert save_focus_copy(model, tmp_path) == copy  # the same model: kept
+    other = load_classifier(zero_step_model[0])
+    with torch.no_grad():
+        other.temperature.fill_(3.0)
+    with pytest.raises(FocusError, match=r"_focus_model: holds focus model .* resume it with"):
+        save_focus_copy(other, tmp_path)
+    assert classifier_sha256(load_classifier(copy)) == classifier_sha256(model)
+    (copy / "spec.json").write_text("{}")
+    save_focus_copy(other, tmp_path)
+    assert classifier_sha256(load_classifier(copy)) == classifier_sha256(other)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [FOCUS_MODEL_DIR]
 
 
 # --- the sampler --------------------------------------------------------------------------
@@ -206,6 +253,13 @@ def test_a_focused_generation_is_recorded_resumed_repaired_and_trained_on(
             replace(cfg, focus=FocusConfig(model=str(other_dir))), sampler=standin_sampler()
         )
 
+    # a copy half written by a killed run is removed by the next one
+    stale = motion_dir / ".tmp-focus-killed"
+    stale.mkdir()
+    (stale / "spec.json").write_text("{")
+    generate_cli.run(cfg, sampler=standin_sampler())
+    assert not stale.exists()
+
     # a damaged shard is repaired to the same samples and labels, by the copy beside the
     # shards (the default sampler stands in for the base: the manifest's focus rebuilds it)
     shard = motion_dir / "part-00001.parquet"
@@ -250,12 +304,14 @@ def test_a_focused_generation_is_recorded_resumed_repaired_and_trained_on(
     assert with_extra.result.n_train == without.result.n_train + 12
     logged = mlflow.MlflowClient(uri).get_run(with_extra.run_id)
     assert logged.data.metrics["rows_extra"] == 12
+    assert logged.inputs is not None
     contexts = sorted(
         t.value
         for i in logged.inputs.dataset_inputs
-        for t in i.tags  # type: ignore[union-attr]
+        for t in i.tags
         if t.key == "mlflow.data.context"
     )
+    assert logged.data.tags["extra_content_sha256"]
     assert contexts == ["testing", "training", "training-extra"]
     with pytest.raises(CaptrainError, match=r"data: the zero_step dataset is boundary-focused"):
         train_cli.run(replace(train_cfg, data=str(out), extra_data=[]))
@@ -266,6 +322,18 @@ def test_a_focused_generation_is_recorded_resumed_repaired_and_trained_on(
             load_motion(tmp_path / "test", "zero_step"),
             extra=load_motion(out, "zero_step"),
         )
+    # every extra folder's labeler is checked, not only the first's; a path that holds no
+    # dataset is an error, not an empty extra
+    relabelled = tmp_path / "relabelled"
+    shutil.copytree(out, relabelled)
+    manifest_path = relabelled / "zero_step" / MANIFEST_NAME
+    edited = json.loads(manifest_path.read_text())
+    edited["settings"]["capture"]["dt"] = 0.05
+    manifest_path.write_text(json.dumps(edited))
+    with pytest.raises(CaptrainError, match=r"extra_data: labelled with capture.dt=0.05"):
+        train_cli.run(replace(train_cfg, extra_data=[str(out), str(relabelled)]))
+    with pytest.raises(CaptrainError, match=r"extra_data: .*typo holds no dataset of zero_step"):
+        train_cli.run(replace(train_cfg, extra_data=[str(tmp_path / "typo")]))
 
 
 def test_a_focused_generation_refuses_motion_all_and_a_model_of_another_motion(

@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import sys
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -39,13 +39,14 @@ from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
 
 from capgen.capture.problem import MOTIONS
-from capgen.shards import INCOMPLETE_REASON, MANIFEST_NAME, file_sha256
+from capgen.shards import INCOMPLETE_REASON, MANIFEST_NAME
 from captrain.data import LabelledData, concat, load_motion, motion_dir_of
 from captrain.errors import CaptrainError, InvalidDatasetError
 from captrain.inference import CapturabilityModel
 from captrain.metrics import classification_report
 from captrain.plots import save_figures
 from captrain.registry import (
+    TAG_EXTRA_SHA,
     TAG_TEST_SHA,
     ChampionScorer,
     LoggedModel,
@@ -61,6 +62,7 @@ from captrain.train import (
     TrainResult,
     TrainSettings,
     check_extra,
+    check_extra_labeler,
     check_same_labeler,
     check_test_is_separate,
     train,
@@ -171,14 +173,15 @@ def run(cfg: TrainConfig, *, tags: Mapping[str, str] | None = None) -> list[Moti
     check_run_settings(cfg)
     data = {m: _load_training_data(cfg, m) for m in motions}  # validates first
     tests = {m: load_motion(Path(cfg.test_data), m) for m in motions}
-    extras = {m: _load_extra_data(cfg, m, len(motions) > 1) for m in motions}
+    extra_parts = _load_extra_data(cfg, motions)
     for motion, test in tests.items():  # all refused before any run
         for name, labelled in (("data", data[motion]), ("test_data", test)):
             check_not_focused(name, labelled)
         check_test_is_separate(data[motion], test)
-        extra = extras[motion]
-        if extra is not None:
-            check_extra(data[motion], test, extra)
+        parts = extra_parts[motion]
+        for _, part in parts:  # each folder's labeler, not only the first's
+            check_extra(data[motion], test, part)
+            check_extra_labeler(parts[0][1], part, f"extra_data {parts[0][0]}")
         if not cfg.allow_labeler_mismatch:
             check_same_labeler(data[motion], test)
         samples = len(test) + test.dropped_null
@@ -189,6 +192,7 @@ def run(cfg: TrainConfig, *, tags: Mapping[str, str] | None = None) -> list[Moti
                 f"test set (cap-generate samples=5000 seed=...) or set "
                 f"min_test_samples={samples} for a small experiment"
             )
+    extras = {m: _joined_extra(parts) for m, parts in extra_parts.items()}
     uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path.cwd())
     experiment_id = ensure_experiment(uri, cfg.mlflow.experiment)
     mlflow.set_tracking_uri(uri)
@@ -209,7 +213,7 @@ def run(cfg: TrainConfig, *, tags: Mapping[str, str] | None = None) -> list[Moti
             with mlflow.start_run(
                 experiment_id=experiment_id, run_name=f"train-{motion}", nested=True, tags=tags
             ) as child:
-                _log_datasets(cfg, data[motion], tests[motion], extras[motion])
+                _log_datasets(cfg, data[motion], tests[motion], extra_parts[motion])
                 outcome = _train_motion(cfg, settings, data[motion], tests[motion], extras[motion])
                 outcomes.append(replace(outcome, run_id=child.info.run_id))
     return outcomes
@@ -230,16 +234,38 @@ def _load_training_data(cfg: TrainConfig, motion: str) -> LabelledData:
         raise
 
 
-def _load_extra_data(cfg: TrainConfig, motion: str, several: bool) -> LabelledData | None:
-    """The ``motion`` rows of every ``cfg.extra_data`` folder, joined (validated like the
-    data; ``None`` without extra folders). Training several motions, a folder without this
-    one is passed over; training one, it is an error."""
-    parts = []
-    for root in cfg.extra_data:
-        if several and not _has_motion(Path(root), motion):
-            continue
-        parts.append(load_motion(Path(root), motion, finished_only=cfg.allow_incomplete_data))
-    return concat(parts) if parts else None
+def _load_extra_data(
+    cfg: TrainConfig, motions: Sequence[str]
+) -> dict[str, list[tuple[Path, LabelledData]]]:
+    """Per motion, the ``(folder, rows)`` of every ``cfg.extra_data`` folder that holds it
+    (each validated like the data). Training several motions, a folder may hold some of
+    them, but not none (a mistyped path is an error, not an empty extra).
+
+    Raises:
+        CaptrainError: a folder holds none of the motions trained.
+    """
+    parts: dict[str, list[tuple[Path, LabelledData]]] = {m: [] for m in motions}
+    for root in map(Path, cfg.extra_data):
+        held = [m for m in motions if _has_motion(root, m)]
+        if not held:
+            raise CaptrainError(
+                f"extra_data: {root} holds no dataset of {', '.join(motions)} (no "
+                f"<motion>/{MANIFEST_NAME} there); name a folder cap-generate wrote"
+            )
+        for motion in held:
+            rows = load_motion(root, motion, finished_only=cfg.allow_incomplete_data)
+            parts[motion].append((root, rows))
+    return parts
+
+
+def _joined_extra(parts: Sequence[tuple[Path, LabelledData]]) -> LabelledData | None:
+    """The rows of ``parts`` as one dataset (``None`` without any)."""
+    if not parts:
+        return None
+    try:
+        return concat([rows for _, rows in parts])
+    except CaptrainError as e:
+        raise CaptrainError(f"extra_data: {e}") from e
 
 
 def _has_motion(root: Path, motion: str) -> bool:
@@ -267,22 +293,17 @@ def _log_datasets(
     cfg: TrainConfig,
     data: LabelledData,
     test: LabelledData,
-    extra: LabelledData | None = None,
+    extra: Sequence[tuple[Path, LabelledData]] = (),
 ) -> None:
     """The training, extra and test folders as the run's dataset inputs (contexts
-    ``training``, ``training-extra`` and ``testing``): the datasets the generation runs
-    logged, so lineage links the runs."""
-    inputs = [(cfg.data, data, "training"), (cfg.test_data, test, "testing")]
-    if extra is not None:
-        inputs += [(root, extra, "training-extra") for root in cfg.extra_data]
+    ``training``, ``training-extra`` and ``testing``), each with the hash of the manifest
+    as it was read and validated: the datasets the generation runs logged, so lineage links
+    the runs."""
+    inputs = [(Path(cfg.data), data, "training"), (Path(cfg.test_data), test, "testing")]
+    inputs += [(root, rows, "training-extra") for root, rows in extra]
     for root, labelled, context in inputs:
-        if context == "training-extra" and not _has_motion(Path(root), labelled.motion):
-            continue
-        folder = motion_dir_of(Path(root), labelled.motion)
-        sha = labelled.manifest_sha256
-        if context == "training-extra":
-            sha = file_sha256(folder / MANIFEST_NAME)
-        dataset = manifest_dataset(folder, labelled.motion, sha)
+        folder = motion_dir_of(root, labelled.motion)
+        dataset = manifest_dataset(folder, labelled.motion, labelled.manifest_sha256)
         mlflow.log_input(dataset, context=context)
 
 
@@ -310,7 +331,6 @@ def _train_motion(
         mlflow.log_metrics(
             {"rows_extra": len(extra), "rows_extra_dropped_null": extra.dropped_null}
         )
-        mlflow.set_tag("extra_content_sha256", extra.content_sha256)
     result = train(
         settings, data, test, on_epoch=_epoch_logger(settings.ensemble, data.motion), extra=extra
     )
@@ -331,6 +351,8 @@ def _train_motion(
         "test_content_sha256": test.content_sha256,
         TAG_TEST_SHA: test.examples_sha256,
     }
+    if extra is not None:
+        hashes[TAG_EXTRA_SHA] = extra.content_sha256
     mlflow.set_tags(hashes)
     _log_artifacts(result, hashes, data.motion)
     name = registered_name(data.motion) if cfg.register else None
