@@ -1,0 +1,95 @@
+"""What boundary-focused sampling (captrain.focus) costs and what it draws, without labelling.
+
+    .venv/bin/python benchmarks/focus.py --json [--motion one_step_foot]
+        [--model models/one_step_foot] [--candidates 4] [--samples 2000] [--rule weighted]
+
+Draws ``--samples`` problems from the default sampler and from the focused sampler of
+``--model`` (``--candidates`` per sample kept, the same shard seed), on one thread, and
+prints, as its last line, a JSON object with:
+
+- ``uniform_ms_per_sample`` and ``focused_ms_per_sample``: the time to draw (and, focused, to
+  featurise and score the candidates of) one sample, medians of 3 repeats; compare them with
+  the labeler's seconds per sample (docs/benchmarks.md) to see the share focusing adds;
+- ``uniform`` and ``focused``: under the model, the mean ``p``, the mean ``p (1 - p)`` and
+  the share of samples with ``p`` within 0.1-0.9, i.e. how much nearer the boundary the
+  focused draw is (no label is computed, so nothing here says the model is right there).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from datetime import datetime, timezone
+from typing import Any
+
+import numpy as np
+import torch
+
+from capgen.generation import default_featuriser, default_sampler
+from capgen.machine import cpu_model
+from capgen.robot import load_robot, load_robot_config
+from captrain.focus import focused_sampler
+from captrain.inference import CapturabilityModel
+
+
+def boundary_stats(p: np.ndarray) -> dict[str, float]:
+    """Mean ``p``, mean ``p (1 - p)`` and the share of ``p`` within 0.1-0.9."""
+    return {
+        "mean_p": float(p.mean()),
+        "mean_p_1_minus_p": float((p * (1 - p)).mean()),
+        "share_p_0.1_0.9": float(((p > 0.1) & (p < 0.9)).mean()),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--motion", default="one_step_foot")
+    parser.add_argument("--model", default=None, help="default: models/<motion>")
+    parser.add_argument("--candidates", type=int, default=4)
+    parser.add_argument("--rule", default="weighted")
+    parser.add_argument("--samples", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="last line: the JSON figures")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    robot = load_robot(load_robot_config("talos"))
+    model = CapturabilityModel.load(args.model or f"models/{args.motion}")
+    featuriser = default_featuriser()
+    base = default_sampler()
+    focused = focused_sampler(
+        base, featuriser, args.motion, model.classifier, args.candidates, args.rule
+    )
+    out: dict[str, Any] = {}
+    for name, sampler in (("uniform", base), ("focused", focused)):
+        times = []
+        problems: list[Any] = []
+        for _ in range(3):
+            rng = np.random.default_rng(np.random.SeedSequence(args.seed))
+            t0 = time.perf_counter()
+            problems = list(sampler.sample_problems(robot, args.motion, args.samples, rng))
+            times.append((time.perf_counter() - t0) / args.samples * 1e3)
+        p = model.predict_proba(featuriser.problem_features(problems))
+        out[f"{name}_ms_per_sample"] = statistics.median(times)
+        out[name] = boundary_stats(p)
+        print(f"{name}: {out[f'{name}_ms_per_sample']:.2f} ms/sample, {out[name]}")
+    out |= {
+        "motion": args.motion,
+        "model": model.resolved.location,
+        "model_version": model.resolved.version,
+        "candidates": args.candidates,
+        "rule": args.rule,
+        "samples": args.samples,
+        "machine": f"{cpu_model()}, {os.cpu_count()} CPUs, {platform.python_version()}",
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    if args.json:
+        print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
