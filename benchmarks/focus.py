@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/focus.py --json [--motion one_step_foot]
         [--model models/one_step_foot] [--candidates 4] [--samples 2000] [--rule weighted]
+        [--label 100]
 
 Draws ``--samples`` problems from the default sampler and from the focused sampler of
 ``--model`` (``--candidates`` per sample kept, the same shard seed), on one thread, and
@@ -12,7 +13,13 @@ prints, as its last line, a JSON object with:
   the labeler's seconds per sample (docs/benchmarks.md) to see the share focusing adds;
 - ``uniform`` and ``focused``: under the model, the mean ``p``, the mean ``p (1 - p)`` and
   the share of samples with ``p`` within 0.1-0.9, i.e. how much nearer the boundary the
-  focused draw is (no label is computed, so nothing here says the model is right there).
+  focused draw is (no label is computed, so nothing here says the model is right there);
+- with ``--label N``: ``uniform_label_s`` and ``focused_label_s``, the labeler's mean
+  seconds per sample on the first ``N`` of each draw, labelled alternately (one uniform,
+  one focused) in this process so that both see the same machine load, and their ratio
+  ``label_cost_ratio`` (focused / uniform); ``uniform_captured`` and ``focused_captured``
+  the fractions labelled captured, and ``focused_model_accuracy`` the model's accuracy on
+  the focused rows at 0.5.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from capgen.capture.labeler import CaptureLabeler, CaptureSettings
 from capgen.generation import default_featuriser, default_sampler
 from capgen.machine import cpu_model
 from capgen.robot import load_robot, load_robot_config
@@ -45,6 +53,34 @@ def boundary_stats(p: np.ndarray) -> dict[str, float]:
     }
 
 
+def label_costs(drawn: dict[str, list[Any]], n: int, model: CapturabilityModel) -> dict[str, Any]:
+    """Label the first ``n`` problems of each draw alternately; mean seconds, captured
+    fractions, and the model's accuracy on the focused rows (undecided rows left out)."""
+    labeler = CaptureLabeler(load_robot(load_robot_config("talos")), CaptureSettings())
+    labeler.label(drawn["uniform"][0])  # warm-up: caches and first-call costs
+    seconds: dict[str, list[float]] = {"uniform": [], "focused": []}
+    captured: dict[str, list[bool | None]] = {"uniform": [], "focused": []}
+    for i in range(n):
+        for name in ("uniform", "focused"):
+            t0 = time.perf_counter()
+            result = labeler.label(drawn[name][i])
+            seconds[name].append(time.perf_counter() - t0)
+            captured[name].append(result.captured)
+        print(f"labelled {i + 1} of {n} of each", flush=True)
+    figures: dict[str, Any] = {}
+    for name in ("uniform", "focused"):
+        decided = [c for c in captured[name] if c is not None]
+        figures[f"{name}_label_s"] = statistics.fmean(seconds[name])
+        figures[f"{name}_captured"] = statistics.fmean(decided) if decided else None
+    figures["label_cost_ratio"] = figures["focused_label_s"] / figures["uniform_label_s"]
+    features = default_featuriser().problem_features(drawn["focused"][:n])
+    p = model.predict_proba(features)
+    rows = [(pi > 0.5) == c for pi, c in zip(p, captured["focused"], strict=True) if c is not None]
+    figures["focused_model_accuracy"] = statistics.fmean(rows) if rows else None
+    figures["labelled_each"] = n
+    return figures
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--motion", default="one_step_foot")
@@ -53,6 +89,7 @@ def main() -> None:
     parser.add_argument("--rule", default="weighted")
     parser.add_argument("--samples", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--label", type=int, default=0, help="label N of each draw")
     parser.add_argument("--json", action="store_true", help="last line: the JSON figures")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -65,6 +102,7 @@ def main() -> None:
         base, featuriser, args.motion, model.classifier, args.candidates, args.rule
     )
     out: dict[str, Any] = {}
+    drawn: dict[str, list[Any]] = {}
     for name, sampler in (("uniform", base), ("focused", focused)):
         times = []
         problems: list[Any] = []
@@ -76,7 +114,10 @@ def main() -> None:
         p = model.predict_proba(featuriser.problem_features(problems))
         out[f"{name}_ms_per_sample"] = statistics.median(times)
         out[name] = boundary_stats(p)
+        drawn[name] = problems
         print(f"{name}: {out[f'{name}_ms_per_sample']:.2f} ms/sample, {out[name]}")
+    if args.label:
+        out |= label_costs(drawn, args.label, model)
     out |= {
         "motion": args.motion,
         "model": model.resolved.location,

@@ -9,8 +9,10 @@ probability of capture ``p``, and keeps one of them:
   model: largest at ``p = 0.5``, never zero, so no region is left out);
 - ``rule="nearest"``: the one with ``p`` nearest 0.5.
 
-Only the kept problem is labelled, so a focused sample costs one labelling like a uniform
-one (drawing and scoring the candidates is cheap beside it). The lever was simulated, not
+Only the kept problem is labelled (drawing and scoring the candidates is cheap beside it),
+but a problem near the boundary takes longer to label: on the one-step foot with the shipped
+model, 1.3 times a uniform one's time (``benchmarks/focus.py --label 150``,
+docs/benchmarks.md). The lever was simulated, not
 measured with new samples: on the one-step foot's labelled 100k (docs/results.md, "One-step
 foot: rows chosen near the boundary, simulated on the labelled 100k"), rows picked from the
 already labelled pool by a model trained on a uniform base made a set that matched a uniform
