@@ -26,7 +26,8 @@ and test on uniform data.
 
 Determinism and identity: the candidates come from the shard's own generator, the classifier
 runs in float64 (:class:`Float64Network`), and the choice draws from the same generator, so
-a shard is the same on every run and every worker. The classifier's identity
+a shard is the same on every run, and on workers of other CPUs but for draws within about
+1e-16 of a boundary (not tested on another CPU type). The classifier's identity
 (:func:`classifier_sha256`: its spec and every weight) is part of the sampler's name and so
 of the dataset's config hash: another model makes another dataset, which the folder of this
 one refuses. ``cap-generate`` saves the model beside the shards (:data:`FOCUS_MODEL_DIR`) and
@@ -124,9 +125,9 @@ class Float64Network:
     The same function as :class:`~captrain.model.FrozenClassifier` (normalisation, ReLU
     layers, the members' mean probability, the temperature), but in double precision: float32
     layers give probabilities that differ in the 7th or 8th digit between CPUs of other
-    vector units (measured: 173 of 4,000 rows, up to 6e-8, with ``ATEN_CPU_CAPABILITY``
-    default against avx2), which could flip a focused choice between two workers; in
-    float64 they differ by about 1e-16, far below any draw's resolution that matters.
+    vector units (a helper's check on 2026-12-24, one machine: with ``ATEN_CPU_CAPABILITY``
+    default against avx2, 173 of 4,000 rows differed, by up to 6e-8), which could flip a
+    focused choice between two workers; in float64 the same check differed by about 1e-16.
     """
 
     mean: npt.NDArray[np.float64]
