@@ -2,10 +2,11 @@
 
     .venv/bin/python benchmarks/focus.py --json [--motion one_step_foot]
         [--model models/one_step_foot] [--candidates 4] [--samples 2000] [--rule weighted]
-        [--label 100]
+        [--label 100] [--seed 0]
 
 Draws ``--samples`` problems from the default sampler and from the focused sampler of
-``--model`` (``--candidates`` per sample kept, the same shard seed), on one thread, and
+``--model`` (``--candidates`` per sample kept, the same shard seed ``--seed``), on one thread
+(the BLAS thread variables default to 1 before numpy loads), and
 prints, as its last line, a JSON object with:
 
 - ``uniform_ms_per_sample`` and ``focused_ms_per_sample``: the time to draw (and, focused, to
@@ -24,24 +25,29 @@ prints, as its last line, a JSON object with:
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import platform
-import statistics
-import time
-from datetime import datetime, timezone
-from typing import Any
 
-import numpy as np
-import torch
+# One core: thread pools read these at import time, so they are set before numpy is imported.
+for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
 
-from capgen.capture.labeler import CaptureLabeler, CaptureSettings
-from capgen.generation import default_featuriser, default_sampler
-from capgen.machine import cpu_model
-from capgen.robot import load_robot, load_robot_config
-from captrain.focus import focused_sampler
-from captrain.inference import CapturabilityModel
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from datetime import datetime, timezone  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from capgen.capture.labeler import CaptureLabeler, CaptureSettings  # noqa: E402
+from capgen.generation import default_featuriser, default_sampler  # noqa: E402
+from capgen.machine import cpu_model  # noqa: E402
+from capgen.robot import load_robot, load_robot_config  # noqa: E402
+from captrain.focus import focused_sampler  # noqa: E402
+from captrain.inference import CapturabilityModel  # noqa: E402
 
 
 def boundary_stats(p: np.ndarray) -> dict[str, float]:
@@ -93,7 +99,6 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="last line: the JSON figures")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     robot = load_robot(load_robot_config("talos"))
     model = CapturabilityModel.load(args.model or f"models/{args.motion}")
     featuriser = default_featuriser()
@@ -125,6 +130,7 @@ def main() -> None:
         "candidates": args.candidates,
         "rule": args.rule,
         "samples": args.samples,
+        "seed": args.seed,
         "machine": f"{cpu_model()}, {os.cpu_count()} CPUs, {platform.python_version()}",
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }

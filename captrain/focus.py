@@ -118,7 +118,7 @@ def choose_focused(
     return np.minimum(chosen, p.shape[1] - 1).astype(np.int64)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # numpy fields: compared (and hashed) by identity
 class Float64Network:
     """A classifier's calibrated probability of capture computed in float64 (numpy).
 

@@ -52,12 +52,13 @@ TAG_ACCURACY = "test_accuracy"
 TAG_TEST_SHA = "test_set_sha256"
 #: The probability threshold the version's ``test_accuracy`` was measured at.
 TAG_THRESHOLD = "test_threshold"
-#: Run tags of a training run that identify its data: the training dataset's manifest and
-#: content (shard files) hashes, the test dataset's manifest and content hashes, and the test
-#: examples' hash (``test_set_sha256``, :func:`captrain.data.examples_sha256`).
 #: Run tag of the extra training rows' content hash (``cap-train extra_data=``; absent
 #: without them): :func:`captrain.data.concat` of the extra folders' shard hashes.
 TAG_EXTRA_SHA = "extra_content_sha256"
+#: Run tags of a training run that identify its data: the training dataset's manifest and
+#: content (shard files) hashes, the test dataset's manifest and content hashes, the test
+#: examples' hash (``test_set_sha256``, :func:`captrain.data.examples_sha256`) and, with
+#: extra training rows, theirs (:data:`TAG_EXTRA_SHA`).
 DATASET_HASH_TAGS = (
     "dataset_manifest_sha256",
     "dataset_content_sha256",
