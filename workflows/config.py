@@ -319,11 +319,12 @@ class TrainConfig:
             settings than the training data (the manifests' ``capture`` and ``robot``
             entries), e.g. to measure a model on a newer labeler's labels; refused by
             default, naming the first difference.
-        allow_incomplete_data: Train on the finished shards of a training dataset whose
-            generation is still running or was stopped (each finished shard validated in
-            full, the rest left out; the run logs ``dataset_shards_used`` of
-            ``dataset_shards_planned`` and the tag ``dataset_complete``); refused by
-            default. The test data must always be complete.
+        allow_incomplete_data: Train on the finished shards of a training dataset (and of
+            the ``extra_data`` folders) whose generation is still running or was stopped
+            (each finished shard validated in full, the rest left out; the run logs
+            ``dataset_shards_used`` of ``dataset_shards_planned`` and the tag
+            ``dataset_complete``); refused by default. The test data must always be
+            complete.
         model: ``model.hidden_units``, the sweep example's name for the layer width.
         train: ``train.lr``, the sweep example's name for ``learning_rate``.
         mlflow: MLflow settings (experiment ``captrain``).
