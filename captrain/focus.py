@@ -253,7 +253,7 @@ def focused_sampler(
         base.sample_problems,
         featuriser.problem_features,
         motion,
-        Float64Network.of(classifier.eval()),
+        Float64Network.of(classifier),
         candidates,
         rule,
     )

@@ -157,9 +157,11 @@ def test_a_copy_of_another_model_is_refused_and_a_broken_one_replaced(
 def test_a_focused_sampler_keeps_problems_nearer_the_boundary(
     zero_step_model: tuple[Path, str], talos: RobotModel
 ) -> None:
-    model = load_classifier(zero_step_model[0])
+    model = load_classifier(zero_step_model[0]).train()
     base = standin_sampler()
     focused = focused_sampler(base, default_featuriser(), "zero_step", model, 8)
+    assert model.training  # the caller's model is read, not switched to eval mode
+    model.eval()
     problems = focused.sample_problems(talos, "zero_step", 400, np.random.default_rng(5))
     again = focused.sample_problems(talos, "zero_step", 400, np.random.default_rng(5))
     assert problems == again  # deterministic in the shard's generator
