@@ -18,7 +18,9 @@ prints, as its last line, a JSON object with:
 - with ``--label N``: ``uniform_label_s`` and ``focused_label_s``, the labeler's mean
   seconds per sample on the first ``N`` of each draw, labelled alternately (one uniform,
   one focused) in this process so that both see the same machine load, and their ratio
-  ``label_cost_ratio`` (focused / uniform); ``uniform_captured`` and ``focused_captured``
+  ``label_cost_ratio`` (focused / uniform) with its 95 % bootstrap interval
+  ``label_cost_ratio_ci95``, and the medians ``uniform_label_median_s`` and
+  ``focused_label_median_s``; ``uniform_captured`` and ``focused_captured``
   the fractions labelled captured, and ``focused_model_accuracy`` the model's accuracy on
   the focused rows at 0.5.
 """
@@ -59,6 +61,20 @@ def boundary_stats(p: np.ndarray) -> dict[str, float]:
     }
 
 
+def ratio_interval(
+    numerator: list[float], denominator: list[float], draws: int = 10_000, seed: int = 0
+) -> list[float]:
+    """95 % percentile-bootstrap interval of ``mean(numerator) / mean(denominator)``,
+    resampling the ``(numerator[i], denominator[i])`` pairs (labelled one after the other,
+    so a pair shares the machine's load). Label times are heavy-tailed (a problem that
+    iterates to the budget takes ten times a quick rejection), so the mean ratio of a few
+    hundred labels is uncertain by tens of percent; this says by how much."""
+    a, b = np.asarray(numerator, dtype=float), np.asarray(denominator, dtype=float)
+    index = np.random.default_rng(seed).integers(0, len(a), size=(draws, len(a)))
+    ratios = a[index].mean(axis=1) / b[index].mean(axis=1)
+    return [float(q) for q in np.quantile(ratios, [0.025, 0.975])]
+
+
 def label_costs(drawn: dict[str, list[Any]], n: int, model: CapturabilityModel) -> dict[str, Any]:
     """Label the first ``n`` problems of each draw alternately; mean seconds, captured
     fractions, and the model's accuracy on the focused rows (undecided rows left out)."""
@@ -78,7 +94,9 @@ def label_costs(drawn: dict[str, list[Any]], n: int, model: CapturabilityModel) 
         decided = [c for c in captured[name] if c is not None]
         figures[f"{name}_label_s"] = statistics.fmean(seconds[name])
         figures[f"{name}_captured"] = statistics.fmean(decided) if decided else None
+        figures[f"{name}_label_median_s"] = statistics.median(seconds[name])
     figures["label_cost_ratio"] = figures["focused_label_s"] / figures["uniform_label_s"]
+    figures["label_cost_ratio_ci95"] = ratio_interval(seconds["focused"], seconds["uniform"])
     features = default_featuriser().problem_features(drawn["focused"][:n])
     p = model.predict_proba(features)
     rows = [(pi > 0.5) == c for pi, c in zip(p, captured["focused"], strict=True) if c is not None]

@@ -1,5 +1,6 @@
 """The analysis tools under ``benchmarks/`` that make claims about the labels:
-``label_stability.py`` (known answers for its perturbation, and a run on real labels)."""
+``label_stability.py`` (known answers for its perturbation, and a run on real labels) and
+``focus.py``'s interval of the label cost ratio."""
 
 from __future__ import annotations
 
@@ -383,3 +384,14 @@ def test_classifier_families_scores_each_family_on_the_test_set(tmp_path: Path) 
     missing = [a if a != str(tmp_path / "test") else str(tmp_path / "nowhere") for a in argv]
     bad = subprocess.run(missing, capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "--train / --test:" in bad.stderr and "nowhere" in bad.stderr
+
+
+def test_the_label_cost_ratio_interval_holds_known_answers() -> None:
+    """``focus.py``'s bootstrap interval: a constant ratio has no spread, and one heavy-tailed
+    pair widens the interval around the ratio of the means."""
+    ratio_interval = _module("focus").ratio_interval
+    assert ratio_interval([2.0] * 50, [1.0] * 50) == pytest.approx([2.0, 2.0])
+    focused = [1.0] * 99 + [30.0]
+    low, high = ratio_interval(focused, [1.0] * 100)
+    assert low < 1.29 < high  # the ratio of the means, 129 / 100
+    assert low >= 1.0 and high > 1.5
