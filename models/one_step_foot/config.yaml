@@ -1,4 +1,4 @@
-# Parameters of MLflow run 048d56d91d8646988b47d2287dc2950c, nested at the dots and typed
+# Parameters of MLflow run d4e0b2d5a90d44a2ba5c219383e2381d, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 allow_incomplete_data: false
@@ -8,6 +8,8 @@ calibrate: true
 data: /work/data/capture-v10/train
 dropout: 0.1
 ensemble: 3
+extra_data:
+- /work/data/capture-v10-focus/foot-v3
 hidden:
 - 128
 - 128
@@ -19,7 +21,7 @@ max_epochs: 400
 min_test_samples: 5000
 mlflow:
   experiment: captrain
-  run_name: null
+  run_name: train-one_step_foot-focus20k-seed0
   tracking_uri: sqlite:////work/data/capture-v10/train-mlflow.db
 model:
   hidden_units: 128
