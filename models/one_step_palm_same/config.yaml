@@ -1,4 +1,4 @@
-# Parameters of MLflow run f04b7155b25f4eccaddc589b630e96ac, nested at the dots and typed
+# Parameters of MLflow run 5539fe0503cd4b27adbb5455db1efe90, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 allow_incomplete_data: true
@@ -7,11 +7,12 @@ batch_size: 256
 calibrate: true
 data: /work/data/capture-v10/train
 dropout: 0.1
-ensemble: 1
+ensemble: 3
+extra_data: []
 hidden:
-- 256
-- 256
-- 256
+- 128
+- 128
+- 128
 learning_rate: 0.001
 lr_plateau_factor: 0.2
 lr_plateau_patience: 5
@@ -20,9 +21,9 @@ min_test_samples: 5000
 mlflow:
   experiment: captrain
   run_name: null
-  tracking_uri: sqlite:////work/data/capture-v10/mlflow.db
+  tracking_uri: sqlite:////work/data/capture-v10/train-mlflow.db
 model:
-  hidden_units: null
+  hidden_units: 128
 motion: one_step_palm_same
 num_threads: 1
 operating_specificity: 0.96
