@@ -136,3 +136,20 @@ def test_snapshot_refuses_bad_arguments(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert "INTERVAL_S" in result.stderr
     assert not (tmp_path / ".git").exists()
+
+
+@pytest.mark.parametrize("priority", ["low", "20", "-1", "1.5"])
+def test_paper_dataset_refuses_a_bad_priority(tmp_path: Path, priority: str) -> None:
+    """A ``PRIORITY`` that is not an integer 0-19: exit status 2 and a message naming
+    ``PRIORITY``, before the data folder or its clone is created."""
+    root = tmp_path / "data"
+    result = subprocess.run(
+        ["bash", str(SCRIPTS / "paper_dataset.sh"), str(root)],
+        capture_output=True,
+        text=True,
+        timeout=10,
+        env={**os.environ, "PRIORITY": priority},
+    )
+    assert result.returncode == 2
+    assert "PRIORITY" in result.stderr
+    assert not root.exists()
