@@ -1,4 +1,4 @@
-# Parameters of MLflow run d4e0b2d5a90d44a2ba5c219383e2381d, nested at the dots and typed
+# Parameters of MLflow run 1b216d54fd3f4b91acad0b7f3843eeb8, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
 allow_incomplete_data: false
@@ -10,6 +10,7 @@ dropout: 0.1
 ensemble: 3
 extra_data:
 - /work/data/capture-v10-focus/foot-v3
+- /work/data/capture-v10-focus/foot-v4
 hidden:
 - 128
 - 128
@@ -21,7 +22,7 @@ max_epochs: 400
 min_test_samples: 5000
 mlflow:
   experiment: captrain
-  run_name: train-one_step_foot-focus20k-seed0
+  run_name: train-one_step_foot-focus40k-seed0
   tracking_uri: sqlite:////work/data/capture-v10/train-mlflow.db
 model:
   hidden_units: 128
