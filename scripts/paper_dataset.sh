@@ -18,15 +18,11 @@
 # /work/data/capture-v9 REV`). A one-step foot data set labelled with labeler v10's swing
 # weight retries cannot be a REUSE_ROOT (capgen/reuse.py).
 #
-# PRIORITY (environment, optional, 0-19) lowers this run's CPU share beside other work, e.g.
-# `PRIORITY=19` for a data set that should only take what another background run leaves.
-# It is the nice value of the run's scheduling autogroup (`/proc/<pid>/autogroup`, where
-# `kernel.sched_autogroup_enabled=1`, the default of most distributions, makes each `setsid`
-# session one group that shares the cores equally with the others, whatever the nice of its
-# processes: docs/benchmarks.md, "CPU shares of two background runs") and the nice value of the
-# labelling processes (which orders them where autogroups are off). The autogroup is set only
-# when this script leads its own session (`setsid`), so it never lowers the shell that
-# started it. Raising it again needs root.
+# PRIORITY (environment, optional, 0-19) lowers each step's CPU share beside other work, e.g.
+# `PRIORITY=19` for a data set that should only take what another background run leaves: each
+# step runs through scripts/lowered.sh, in a scheduling session (autogroup) of its own, lowered
+# to PRIORITY once its labelling workers run (Ray's start-up fails when starved from the start;
+# lowered.sh says why). Stopping this script stops the step.
 #
 # Layout: DATA_ROOT/code (the clone at REV with its own .venv), DATA_ROOT/{test,train}/<motion>/,
 # DATA_ROOT/mlflow.db (experiment capgen). Every step is resumable: rerun the same command after
@@ -68,13 +64,9 @@ fi
 make -C "$code" venv >/dev/null
 
 py="$code/.venv/bin/python"
-nice_prefix=()
+runner=()
 if [[ -n "$priority" ]]; then
-  nice_prefix=(nice -n "$priority")
-  if [[ "$(ps -o sid= -p $$ | tr -d ' ')" == "$$" && -w /proc/$$/autogroup ]]; then
-    echo "$priority" >"/proc/$$/autogroup"
-  fi
-  echo "$(date -u +%FT%TZ) priority $priority: autogroup $(cat /proc/$$/autogroup 2>/dev/null || echo 'not available')"
+  runner=(bash "$here/scripts/lowered.sh" "$priority" "ray::run_shard" --)
 fi
 # The optimiser's iteration budget of this data set (labeler v8, docs/results.md): iterating
 # on while a torque is over its limit or the consensus is within 5 tolerances, up to 20
@@ -121,7 +113,7 @@ for step in "${steps[@]}"; do
   if [[ -n "$reuse_root" && -d "$reuse_root/$split/$motion" ]]; then
     reuse=(reuse="$reuse_root/$split")
   fi
-  "${nice_prefix[@]}" "$py" -m workflows.generate motion="$motion" samples="$samples" seed="$seed" \
+  "${runner[@]}" "$py" -m workflows.generate motion="$motion" samples="$samples" seed="$seed" \
     out="$root/$split" mlflow.tracking_uri="$tracking" "${budget[@]}" "${reuse[@]}"
   # Validate this motion only: a later motion of the same split may be partial.
   "$py" -m workflows.validate out="$root/$split/$motion"

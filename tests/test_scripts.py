@@ -153,3 +153,99 @@ def test_paper_dataset_refuses_a_bad_priority(tmp_path: Path, priority: str) -> 
     assert result.returncode == 2
     assert "PRIORITY" in result.stderr
     assert not root.exists()
+
+
+_AUTOGROUPS = Path("/proc/self/autogroup").is_file()
+
+
+def _autogroup(pid: int) -> str:
+    return Path(f"/proc/{pid}/autogroup").read_text().strip()
+
+
+def _pids_named(name: str) -> list[int]:
+    out = subprocess.run(["pgrep", "-f", f"^{name}"], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
+
+
+@pytest.mark.skipif(
+    not _AUTOGROUPS or shutil.which("pgrep") is None, reason="needs autogroups and pgrep"
+)
+def test_lowered_lowers_its_own_session_once_the_marker_runs(tmp_path: Path) -> None:
+    """The command runs in a new autogroup, left at the normal share until a process named
+    like the pattern runs, then lowered to the priority (nice 7 here); the caller's group is
+    untouched and the command's exit status is the script's."""
+    marker = f"capture-marker-{os.getpid()}"
+    script = f"sleep 2; exec -a {marker} sleep 3; "
+    ours = _autogroup(os.getpid())
+    lowered = subprocess.Popen(
+        ["bash", str(SCRIPTS / "lowered.sh"), "7", marker, "--", "bash", "-c", script],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert _wait_for(lambda: bool(_pids_named(marker)), timeout_s=10)
+        (job,) = _pids_named(marker)
+        assert _autogroup(job) != _autogroup(os.getpid())
+        assert _wait_for(lambda: _autogroup(job).endswith("nice 7"), timeout_s=5)
+        assert os.getpriority(os.PRIO_PROCESS, job) >= 7
+        assert _autogroup(os.getpid()) == ours
+        _, err = lowered.communicate(timeout=20)
+    finally:
+        lowered.kill()
+    assert lowered.returncode == 0
+    assert "lowered to 7" in err
+    result = subprocess.run(
+        ["bash", str(SCRIPTS / "lowered.sh"), "7", marker, "--", "bash", "-c", "exit 3"],
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
+    assert result.returncode == 3
+    assert "lowered" not in result.stderr
+
+
+@pytest.mark.skipif(shutil.which("pkill") is None, reason="needs pkill")
+def test_lowered_passes_a_stop_on_to_every_process_of_the_job(tmp_path: Path) -> None:
+    """TERM to the script stops the whole job, a child in a process group of its own (as
+    Ray's workers are) included."""
+    marker = f"capture-child-{os.getpid()}"
+    script = f"set -m; exec -a {marker} sleep 60 & sleep 61; wait"
+    lowered = subprocess.Popen(
+        ["bash", str(SCRIPTS / "lowered.sh"), "19", marker, "--", "bash", "-c", script],
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        assert _wait_for(lambda: bool(_pids_named(marker)), timeout_s=10)
+        (child,) = _pids_named(marker)
+        assert os.getpgid(child) == child
+        lowered.send_signal(signal.SIGTERM)
+        lowered.wait(timeout=10)
+        assert _wait_for(lambda: not _pids_named(marker), timeout_s=10)
+    finally:
+        lowered.kill()
+        for pid in _pids_named(marker):
+            os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["7", "marker"], "usage"),
+        (["7", "marker", "true"], "usage"),
+        (["high", "marker", "--", "true"], "PRIORITY"),
+        (["20", "marker", "--", "true"], "PRIORITY"),
+        (["7", "", "--", "true"], "PATTERN"),
+    ],
+)
+def test_lowered_refuses_bad_arguments(args: list[str], named: str, tmp_path: Path) -> None:
+    """A missing ``--``, a priority outside 0-19 or an empty pattern: exit status 2, a
+    message naming the argument, and the command never run."""
+    flag = tmp_path / "ran"
+    if args[-1] == "true":
+        args = [*args[:-1], "touch", str(flag)]
+    result = subprocess.run(
+        ["bash", str(SCRIPTS / "lowered.sh"), *args], capture_output=True, text=True, timeout=10
+    )
+    assert result.returncode == 2
+    assert named in result.stderr
+    assert not flag.exists()
