@@ -22,7 +22,9 @@
 # `PRIORITY=19` for a data set that should only take what another background run leaves: each
 # step runs through scripts/lowered.sh, in a scheduling session (autogroup) of its own, lowered
 # to PRIORITY once its labelling workers run (Ray's start-up fails when starved from the start;
-# lowered.sh says why). Stopping this script stops the step.
+# lowered.sh says why). Stopping this script stops the step. A step that exits 75 (Ray's
+# node did not start on a busy machine; cap-generate says so) is run again
+# (scripts/retry.sh).
 #
 # Layout: DATA_ROOT/code (the clone at REV with its own .venv), DATA_ROOT/{test,train}/<motion>/,
 # DATA_ROOT/mlflow.db (experiment capgen). Every step is resumable: rerun the same command after
@@ -113,7 +115,10 @@ for step in "${steps[@]}"; do
   if [[ -n "$reuse_root" && -d "$reuse_root/$split/$motion" ]]; then
     reuse=(reuse="$reuse_root/$split")
   fi
-  "${runner[@]}" "$py" -m workflows.generate motion="$motion" samples="$samples" seed="$seed" \
+  # A step whose Ray node did not start (exit 75, a busy machine) runs again after 2 min, up
+  # to 3 times; it resumes where it stood.
+  bash "$here/scripts/retry.sh" 3 120 75 -- \
+    "${runner[@]}" "$py" -m workflows.generate motion="$motion" samples="$samples" seed="$seed" \
     out="$root/$split" mlflow.tracking_uri="$tracking" "${budget[@]}" "${reuse[@]}"
   # Validate this motion only: a later motion of the same split may be partial.
   "$py" -m workflows.validate out="$root/$split/$motion"

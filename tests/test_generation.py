@@ -706,6 +706,24 @@ def test_bad_labeler_and_ray_settings_are_refused_naming_the_field(tmp_path: Pat
     assert not (tmp_path / "data").exists() and not (tmp_path / "mlflow.db").exists()
 
 
+def test_rays_start_up_timeout_becomes_an_error_that_says_what_to_do() -> None:
+    """Ray's node start-up fails after a fixed 30 s with a generic exception; cap-generate
+    turns it into an error that names the cause and says that a rerun resumes (exit 75)."""
+    node_source = Path(ray.__file__).parent / "_private" / "node.py"
+    assert generate_cli.RAY_STARTUP_TIMEOUT in node_source.read_text()  # still Ray's words
+    raised = Exception(
+        f"{generate_cli.RAY_STARTUP_TIMEOUT}. This could happen because some of the raylet "
+        "failed to startup or the GCS has become overloaded."
+    )
+    clear = generate_cli.ray_did_not_start(raised, RayConfig(num_cpus=2))
+    assert isinstance(clear, generate_cli.RayDidNotStartError)
+    for words in ("ray.num_cpus=2", "fixed 30 s", "too busy", "shards already written are kept"):
+        assert words in str(clear)
+    assert "all CPUs" in str(generate_cli.ray_did_not_start(raised, RayConfig()))
+    assert generate_cli.ray_did_not_start(ValueError("num_cpus"), RayConfig()) is None
+    assert generate_cli.EXIT_RAY_DID_NOT_START == 75  # EX_TEMPFAIL, as scripts/ retry
+
+
 def test_shards_of_another_config_without_a_manifest_are_neither_overwritten_nor_missed(
     ray_session: str, tmp_path: Path
 ) -> None:

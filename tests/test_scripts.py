@@ -249,3 +249,66 @@ def test_lowered_refuses_bad_arguments(args: list[str], named: str, tmp_path: Pa
     assert result.returncode == 2
     assert named in result.stderr
     assert not flag.exists()
+
+
+def _counting_command(tmp_path: Path, statuses: list[int]) -> list[str]:
+    """A command that appends a line to ``tries`` and exits with ``statuses[n]`` on its
+    n-th run (the last status once they run out)."""
+    tries = tmp_path / "tries"
+    script = (
+        f'n=0; [[ -f "{tries}" ]] && n=$(wc -l < "{tries}"); echo x >> "{tries}"; '
+        f"s=({' '.join(map(str, statuses))}); "
+        'i=$(( n < ${#s[@]} ? n : ${#s[@]} - 1 )); exit "${s[$i]}"'
+    )
+    return ["bash", "-c", script]
+
+
+def _tries(tmp_path: Path) -> int:
+    return len((tmp_path / "tries").read_text().splitlines())
+
+
+@pytest.mark.parametrize(
+    ("statuses", "tries", "runs", "status"),
+    [
+        ([75, 75, 0], 3, 3, 0),  # two temporary failures, then done
+        ([75], 3, 3, 75),  # always failing: stops after TRIES with the status
+        ([75, 1], 3, 2, 1),  # another failure ends at once
+        ([0], 3, 1, 0),
+        ([143], 3, 1, 143),  # a stopped command is not run again
+    ],
+)
+def test_retry_runs_again_only_on_the_given_status(
+    tmp_path: Path, statuses: list[int], tries: int, runs: int, status: int
+) -> None:
+    retry = ["bash", str(SCRIPTS / "retry.sh"), str(tries), "0", "75", "--"]
+    result = subprocess.run(
+        [*retry, *_counting_command(tmp_path, statuses)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert (result.returncode, _tries(tmp_path)) == (status, runs)
+    assert result.stderr.count("retry.sh: exit 75") == runs - 1  # each run again is said
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["3", "0", "75", "true"], "usage"),
+        (["x", "0", "75", "--", "true"], "TRIES"),
+        (["0", "0", "75", "--", "true"], "TRIES"),
+        (["3", "-1", "75", "--", "true"], "PAUSE"),
+        (["3", "0", "0", "--", "true"], "STATUS"),
+        (["3", "0", "256", "--", "true"], "STATUS"),
+    ],
+)
+def test_retry_refuses_bad_arguments(args: list[str], named: str, tmp_path: Path) -> None:
+    flag = tmp_path / "ran"
+    if args[-1] == "true":
+        args = [*args[:-1], "touch", str(flag)]
+    result = subprocess.run(
+        ["bash", str(SCRIPTS / "retry.sh"), *args], capture_output=True, text=True, timeout=10
+    )
+    assert result.returncode == 2
+    assert named in result.stderr
+    assert not flag.exists()

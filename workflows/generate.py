@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import sys
 import warnings
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
@@ -128,9 +129,44 @@ def ensure_experiment(tracking_uri: str, name: str) -> str:
         return str(experiment.experiment_id)
 
 
+#: The exit status of ``cap-generate`` when Ray's node did not start, sysexits' EX_TEMPFAIL
+#: (a temporary failure: the same command may work later, and it resumes);
+#: ``scripts/paper_dataset.sh`` tries such a step again.
+EXIT_RAY_DID_NOT_START = 75
+
+#: The start of what Ray raises when the raylet of a node it starts has not registered
+#: within a fixed 30 s (``raylet_start_wait_time_s`` in ``ray/_private/node.py``, no setting).
+RAY_STARTUP_TIMEOUT = "The current node timed out during startup"
+
+
+class RayDidNotStartError(RuntimeError):
+    """Ray's in-process node did not start; nothing was labelled or written by this call."""
+
+
+def ray_did_not_start(error: BaseException, cfg: RayConfig) -> RayDidNotStartError | None:
+    """The clear error for ``ray.init``'s ``error`` when it is Ray's start-up timeout, else
+    ``None``. Ray says only that the node "timed out during startup"; on a single machine
+    that means its processes got too little CPU in Ray's fixed 30 s (a busy machine, or a job
+    lowered to a low priority before it started: docs/benchmarks.md, 2026-12-25)."""
+    if RAY_STARTUP_TIMEOUT not in str(error):
+        return None
+    cpus = "all CPUs" if cfg.num_cpus is None else f"ray.num_cpus={cfg.num_cpus}"
+    return RayDidNotStartError(
+        f"ray: the in-process Ray node ({cpus}) did not start within Ray's fixed 30 s "
+        f"({error}). This machine is likely too busy, or this job was lowered to a low CPU "
+        "priority before Ray started (lower it once its workers run: scripts/lowered.sh). "
+        "Nothing was labelled and the shards already written are kept: run the same command "
+        "again when the load allows, and it resumes."
+    )
+
+
 def connect_ray(cfg: RayConfig) -> bool:
     """Start or join Ray as configured; ``True`` when this call started it (then the caller
-    shuts it down). An already initialised Ray (a test session, a notebook) is reused."""
+    shuts it down). An already initialised Ray (a test session, a notebook) is reused.
+
+    Raises:
+        RayDidNotStartError: Ray's start-up timed out (:func:`ray_did_not_start`).
+    """
     if cfg.num_cpus is not None and cfg.num_cpus < 1:
         raise ValueError(
             f"ray.num_cpus: {cfg.num_cpus} is not >= 1; e.g. ray.num_cpus=2, or null for all"
@@ -138,10 +174,16 @@ def connect_ray(cfg: RayConfig) -> bool:
     if ray.is_initialized():
         return False
     env = {"env_vars": dict(WORKER_ENV)}
-    if cfg.address is None:
-        ray.init(num_cpus=cfg.num_cpus, include_dashboard=False, runtime_env=env)
-    else:
-        ray.init(address=cfg.address, runtime_env=env)
+    try:
+        if cfg.address is None:
+            ray.init(num_cpus=cfg.num_cpus, include_dashboard=False, runtime_env=env)
+        else:
+            ray.init(address=cfg.address, runtime_env=env)
+    except Exception as e:
+        clear = ray_did_not_start(e, cfg)
+        if clear is None:
+            raise
+        raise clear from e
     return True
 
 
@@ -482,7 +524,11 @@ def main(dict_cfg: DictConfig) -> None:
     """Hydra entry point: config -> :class:`GenerateConfig` -> :func:`run`."""
     cfg = OmegaConf.to_object(dict_cfg)
     assert isinstance(cfg, GenerateConfig)
-    summary = run(_absolute(cfg, Path(get_original_cwd())))
+    try:
+        summary = run(_absolute(cfg, Path(get_original_cwd())))
+    except RayDidNotStartError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(EXIT_RAY_DID_NOT_START) from e
     for motion in summary.motions:
         print(
             f"{motion.motion}: {motion.rows} samples in {motion.motion_dir} "
@@ -501,6 +547,9 @@ if __name__ == "__main__":
 
 __all__ = [
     "ENDED_BY_TAG",
+    "EXIT_RAY_DID_NOT_START",
+    "RAY_STARTUP_TIMEOUT",
+    "RayDidNotStartError",
     "connect_ray",
     "default_tracking_uri",
     "end_stale_runs",
@@ -509,5 +558,6 @@ __all__ = [
     "generation_settings",
     "log_generation_summary",
     "main",
+    "ray_did_not_start",
     "run",
 ]
