@@ -16,6 +16,7 @@ import re
 import shlex
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -716,12 +717,36 @@ def test_rays_start_up_timeout_becomes_an_error_that_says_what_to_do() -> None:
         "failed to startup or the GCS has become overloaded."
     )
     clear = generate_cli.ray_did_not_start(raised, RayConfig(num_cpus=2))
-    assert isinstance(clear, generate_cli.RayDidNotStartError)
+    assert isinstance(clear, generate_cli.RayUnavailableError)
     for words in ("ray.num_cpus=2", "fixed 30 s", "too busy", "shards already written are kept"):
         assert words in str(clear)
     assert "all CPUs" in str(generate_cli.ray_did_not_start(raised, RayConfig()))
     assert generate_cli.ray_did_not_start(ValueError("num_cpus"), RayConfig()) is None
-    assert generate_cli.EXIT_RAY_DID_NOT_START == 75  # EX_TEMPFAIL, as scripts/ retry
+    assert generate_cli.EXIT_RAY_UNAVAILABLE == 75  # EX_TEMPFAIL, as scripts/ retry
+
+
+def test_a_cluster_address_that_does_not_answer_is_refused_at_once(tmp_path: Path) -> None:
+    """ray.init retries a dead host:port for many minutes; cap-generate refuses it in
+    seconds, names ray.address and how to start a head, and exits 75 (EX_TEMPFAIL)."""
+    with socket.socket() as probe:  # a port nothing listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    address = f"127.0.0.1:{port}"
+    with pytest.raises(generate_cli.RayUnavailableError, match=r"ray\.address: nothing answers"):
+        generate_cli.check_ray_address(address)
+    for left_to_ray in ("auto", "local", "ray://127.0.0.1:10001", "no-port-here"):
+        generate_cli.check_ray_address(left_to_ray)
+    result = subprocess.run(
+        [sys.executable, "-m", "workflows.generate", "motion=zero_step", "samples=10",
+         f"out={tmp_path / 'data'}", f"ray.address={address}",
+         f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+         f"hydra.run.dir={tmp_path / 'hydra'}"],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == generate_cli.EXIT_RAY_UNAVAILABLE, result.stderr[-2000:]
+    assert f"ray.address: nothing answers at {address}" in result.stderr
+    assert f"ray start --head --port={port}" in result.stderr
+    assert not list((tmp_path / "data").glob("*/part-*"))
 
 
 def test_shards_of_another_config_without_a_manifest_are_neither_overwritten_nor_missed(

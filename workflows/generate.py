@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import socket
 import sys
 import warnings
 from collections.abc import Mapping
@@ -129,21 +130,50 @@ def ensure_experiment(tracking_uri: str, name: str) -> str:
         return str(experiment.experiment_id)
 
 
-#: The exit status of ``cap-generate`` when Ray's node did not start, sysexits' EX_TEMPFAIL
-#: (a temporary failure: the same command may work later, and it resumes);
+#: The exit status of ``cap-generate`` when Ray's node did not start or the cluster of
+#: ``ray.address`` does not answer, sysexits' EX_TEMPFAIL (a temporary failure: the same
+#: command may work later, and it resumes);
 #: ``scripts/paper_dataset.sh`` tries such a step again.
-EXIT_RAY_DID_NOT_START = 75
+EXIT_RAY_UNAVAILABLE = 75
 
 #: The start of what Ray raises when the raylet of a node it starts has not registered
 #: within a fixed 30 s (``raylet_start_wait_time_s`` in ``ray/_private/node.py``, no setting).
 RAY_STARTUP_TIMEOUT = "The current node timed out during startup"
 
 
-class RayDidNotStartError(RuntimeError):
-    """Ray's in-process node did not start; nothing was labelled or written by this call."""
+class RayUnavailableError(RuntimeError):
+    """Ray's in-process node did not start, or the cluster of ``ray.address`` does not
+    answer: nothing was labelled, and the shards already written are kept."""
 
 
-def ray_did_not_start(error: BaseException, cfg: RayConfig) -> RayDidNotStartError | None:
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """Refuse a ``host:port`` cluster address at which nothing accepts a connection.
+
+    ``ray.init`` itself keeps retrying such an address for many minutes with warnings only
+    (more than 5 min, Ray 2.60, 2026-12-25); one TCP connection says at once. ``auto``,
+    ``local`` and ``ray://`` (Ray Client) addresses are left to Ray.
+
+    Raises:
+        RayUnavailableError: nothing listens at ``address`` (connection refused or timed out).
+    """
+    if address in ("auto", "local") or "://" in address:
+        return
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return  # not host:port; Ray says what is wrong with it
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except OSError as e:
+        raise RayUnavailableError(
+            f"ray.address: nothing answers at {address} ({e}). Start the cluster's head "
+            f"there (`ray start --head --port={port}`), give the address it printed, or "
+            "ray.address=auto on a node of the cluster; ray.address=null starts Ray in this "
+            "process."
+        ) from e
+
+
+def ray_did_not_start(error: BaseException, cfg: RayConfig) -> RayUnavailableError | None:
     """The clear error for ``ray.init``'s ``error`` when it is Ray's start-up timeout, else
     ``None``. Ray says only that the node "timed out during startup"; on a single machine
     that means its processes got too little CPU in Ray's fixed 30 s (a busy machine, or a job
@@ -151,7 +181,7 @@ def ray_did_not_start(error: BaseException, cfg: RayConfig) -> RayDidNotStartErr
     if RAY_STARTUP_TIMEOUT not in str(error):
         return None
     cpus = "all CPUs" if cfg.num_cpus is None else f"ray.num_cpus={cfg.num_cpus}"
-    return RayDidNotStartError(
+    return RayUnavailableError(
         f"ray: the in-process Ray node ({cpus}) did not start within Ray's fixed 30 s "
         f"({error}). This machine is likely too busy, or this job was lowered to a low CPU "
         "priority before Ray started (lower it once its workers run: scripts/lowered.sh). "
@@ -165,7 +195,8 @@ def connect_ray(cfg: RayConfig) -> bool:
     shuts it down). An already initialised Ray (a test session, a notebook) is reused.
 
     Raises:
-        RayDidNotStartError: Ray's start-up timed out (:func:`ray_did_not_start`).
+        RayUnavailableError: Ray's start-up timed out (:func:`ray_did_not_start`), or
+            nothing answers at ``ray.address`` (:func:`check_ray_address`).
     """
     if cfg.num_cpus is not None and cfg.num_cpus < 1:
         raise ValueError(
@@ -178,7 +209,10 @@ def connect_ray(cfg: RayConfig) -> bool:
         if cfg.address is None:
             ray.init(num_cpus=cfg.num_cpus, include_dashboard=False, runtime_env=env)
         else:
+            check_ray_address(cfg.address)
             ray.init(address=cfg.address, runtime_env=env)
+    except RayUnavailableError:
+        raise
     except Exception as e:
         clear = ray_did_not_start(e, cfg)
         if clear is None:
@@ -526,9 +560,9 @@ def main(dict_cfg: DictConfig) -> None:
     assert isinstance(cfg, GenerateConfig)
     try:
         summary = run(_absolute(cfg, Path(get_original_cwd())))
-    except RayDidNotStartError as e:
+    except RayUnavailableError as e:
         print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(EXIT_RAY_DID_NOT_START) from e
+        raise SystemExit(EXIT_RAY_UNAVAILABLE) from e
     for motion in summary.motions:
         print(
             f"{motion.motion}: {motion.rows} samples in {motion.motion_dir} "
@@ -547,9 +581,10 @@ if __name__ == "__main__":
 
 __all__ = [
     "ENDED_BY_TAG",
-    "EXIT_RAY_DID_NOT_START",
+    "EXIT_RAY_UNAVAILABLE",
     "RAY_STARTUP_TIMEOUT",
-    "RayDidNotStartError",
+    "RayUnavailableError",
+    "check_ray_address",
     "connect_ray",
     "default_tracking_uri",
     "end_stale_runs",
