@@ -21,9 +21,12 @@ features can learn (none is expected: the labeler mirrors right-stance problems 
 (uniform in +-180 deg) and a horizontal shift (uniform in +-1 m per axis)
 (:meth:`capgen.capture.problem.CaptureProblem.moved`): the features stay the same, so a flip
 is a dependence of the labels on where the robot stands in the world, a hidden variable to
-any classifier. With ``--json`` the last line of stdout is::
+any classifier. ``--reasons torque_limit,no_consensus`` draws only among the samples whose
+stored ``reason`` is one of those (e.g. the solution-dependent pockets, whose labels a classifier
+gets wrong most often). With ``--json`` the last line of stdout is::
 
     {"data", "motion", "n", "seed", "com_mm", "momentum_rel", "mirror", "rigid", "against",
+     "reasons",
      "flips", "flip_fraction", "samples_by_reason": {reference reason: count},
      "flips_by_transition": {"<reference> -> <perturbed>": count}, "seconds"}
 
@@ -49,6 +52,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
+import pyarrow as pa  # noqa: E402
 import pyarrow.compute as pc  # noqa: E402
 import pyarrow.dataset as pads  # noqa: E402
 
@@ -97,6 +101,7 @@ def stability(
     mirror: bool = False,
     rigid: bool = False,
     against: str = "labeler",
+    draw_reasons: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Relabel ``n`` perturbed samples of ``data/<motion>``; see the module docstring."""
     folder = data / motion
@@ -104,9 +109,21 @@ def stability(
         raise SystemExit(f"--data: {folder} has no {MANIFEST_NAME}; give the dataset folder")
     table = pads.dataset(folder, format="parquet").to_table()
     table = table.filter(pc.is_valid(table.column("captured")))  # labelled samples only
+    if draw_reasons:
+        known = set(table.column("reason").to_pylist())
+        unknown = sorted(set(draw_reasons) - known)
+        if unknown:
+            raise SystemExit(
+                f"--reasons: {', '.join(unknown)} is no stored reason of the labelled samples "
+                f"in {folder}; they have {', '.join(sorted(known))}"
+            )
+        table = table.filter(pc.is_in(table.column("reason"), value_set=pa.array(draw_reasons)))
     table = table.take(pc.sort_indices(table, sort_keys=[("sample_id", "ascending")]))
     if not 0 < n <= len(table):
-        raise SystemExit(f"--n: {n} is not in 1..{len(table)} (labelled samples in {folder})")
+        raise SystemExit(
+            f"--n: {n} is not in 1..{len(table)} (labelled samples in {folder}"
+            + (f" with reason {', '.join(draw_reasons)})" if draw_reasons else ")")
+        )
     rng = np.random.default_rng(seed)
     table = table.take(np.sort(rng.choice(len(table), n, replace=False)))
     problems = problems_from_table(table)
@@ -140,6 +157,7 @@ def stability(
         "mirror": mirror,
         "rigid": rigid,
         "against": against,
+        "reasons": list(draw_reasons),
         "flips": total,
         "flip_fraction": total / n,
         "samples_by_reason": dict(Counter(reasons).most_common()),
@@ -160,6 +178,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--mirror", action="store_true", help="relabel the mirrored problem")
     parser.add_argument("--rigid", action="store_true", help="move the problem rigidly first")
     parser.add_argument("--against", choices=("labeler", "stored"), default="labeler")
+    parser.add_argument(
+        "--reasons", default="", help="comma-separated stored reasons to draw among (all)"
+    )
     parser.add_argument("--robot", default="talos")
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = parser.parse_args(argv)
@@ -174,6 +195,7 @@ def main(argv: list[str] | None = None) -> None:
         args.mirror,
         args.rigid,
         args.against,
+        tuple(r for r in args.reasons.split(",") if r),
     )
     print(json.dumps(report) if args.json else json.dumps(report, indent=1))
 

@@ -75,6 +75,16 @@ def test_label_stability_runs_the_real_labeler_and_is_deterministic(tmp_path: Pa
     assert first["flip_fraction"] == first["flips"] / 3
     bad = subprocess.run([*argv[:-5], "--n", "999"], capture_output=True, text=True)
     assert bad.returncode != 0 and "--n: 999 is not in 1..40" in bad.stderr
+    # --reasons draws among the samples of those stored reasons only
+    only = subprocess.run(
+        [*argv, "--reasons", "captured", "--n", "2", "--against", "stored"],
+        check=True, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    report = json.loads(only.stdout.strip().splitlines()[-1])
+    assert report["reasons"] == ["captured"] and report["samples_by_reason"] == {"captured": 2}
+    unknown = subprocess.run([*argv, "--reasons", "torque_limt"], capture_output=True, text=True)
+    assert unknown.returncode != 0
+    assert "--reasons: torque_limt is no stored reason" in unknown.stderr
 
 
 def test_error_groups_are_the_errors_and_the_learnt_rows_nearest_the_threshold() -> None:
