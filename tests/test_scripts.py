@@ -227,30 +227,6 @@ def test_lowered_passes_a_stop_on_to_every_process_of_the_job(tmp_path: Path) ->
             os.kill(pid, signal.SIGKILL)
 
 
-@pytest.mark.parametrize(
-    ("args", "named"),
-    [
-        (["7", "marker"], "usage"),
-        (["7", "marker", "true"], "usage"),
-        (["high", "marker", "--", "true"], "PRIORITY"),
-        (["20", "marker", "--", "true"], "PRIORITY"),
-        (["7", "", "--", "true"], "PATTERN"),
-    ],
-)
-def test_lowered_refuses_bad_arguments(args: list[str], named: str, tmp_path: Path) -> None:
-    """A missing ``--``, a priority outside 0-19 or an empty pattern: exit status 2, a
-    message naming the argument, and the command never run."""
-    flag = tmp_path / "ran"
-    if args[-1] == "true":
-        args = [*args[:-1], "touch", str(flag)]
-    result = subprocess.run(
-        ["bash", str(SCRIPTS / "lowered.sh"), *args], capture_output=True, text=True, timeout=10
-    )
-    assert result.returncode == 2
-    assert named in result.stderr
-    assert not flag.exists()
-
-
 def _counting_command(tmp_path: Path, statuses: list[int]) -> list[str]:
     """A command that appends a line to ``tries`` and exits with ``statuses[n]`` on its
     n-th run (the last status once they run out)."""
@@ -292,22 +268,32 @@ def test_retry_runs_again_only_on_the_given_status(
 
 
 @pytest.mark.parametrize(
-    ("args", "named"),
+    ("script", "args", "named"),
     [
-        (["3", "0", "75", "true"], "usage"),
-        (["x", "0", "75", "--", "true"], "TRIES"),
-        (["0", "0", "75", "--", "true"], "TRIES"),
-        (["3", "-1", "75", "--", "true"], "PAUSE"),
-        (["3", "0", "0", "--", "true"], "STATUS"),
-        (["3", "0", "256", "--", "true"], "STATUS"),
+        ("lowered.sh", ["7", "marker"], "usage"),
+        ("lowered.sh", ["7", "marker", "true"], "usage"),
+        ("lowered.sh", ["high", "marker", "--", "true"], "PRIORITY"),
+        ("lowered.sh", ["20", "marker", "--", "true"], "PRIORITY"),
+        ("lowered.sh", ["7", "", "--", "true"], "PATTERN"),
+        ("retry.sh", ["3", "0", "75", "true"], "usage"),
+        ("retry.sh", ["x", "0", "75", "--", "true"], "TRIES"),
+        ("retry.sh", ["0", "0", "75", "--", "true"], "TRIES"),
+        ("retry.sh", ["3", "-1", "75", "--", "true"], "PAUSE"),
+        ("retry.sh", ["3", "0", "0", "--", "true"], "STATUS"),
+        ("retry.sh", ["3", "0", "256", "--", "true"], "STATUS"),
     ],
 )
-def test_retry_refuses_bad_arguments(args: list[str], named: str, tmp_path: Path) -> None:
+def test_job_wrappers_refuse_bad_arguments(
+    script: str, args: list[str], named: str, tmp_path: Path
+) -> None:
+    """``lowered.sh`` and ``retry.sh``: a missing ``--``, a priority outside 0-19, an empty
+    pattern, tries below 1, a negative pause or a status outside 1-255 is exit status 2, a
+    message naming the argument, and the command never run."""
     flag = tmp_path / "ran"
     if args[-1] == "true":
         args = [*args[:-1], "touch", str(flag)]
     result = subprocess.run(
-        ["bash", str(SCRIPTS / "retry.sh"), *args], capture_output=True, text=True, timeout=10
+        ["bash", str(SCRIPTS / script), *args], capture_output=True, text=True, timeout=10
     )
     assert result.returncode == 2
     assert named in result.stderr
