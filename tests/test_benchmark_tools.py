@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 import pytest
@@ -405,3 +406,32 @@ def test_the_label_cost_ratio_interval_holds_known_answers() -> None:
     low, high = ratio_interval(focused, [1.0] * 100)
     assert low < 1.29 < high  # the ratio of the means, 129 / 100
     assert low >= 1.0 and high > 1.5
+
+
+def test_decision_stability_counts_a_models_decision_changes(tmp_path: Path) -> None:
+    """The shipped zero-step model on synthetic test samples: no move changes no decision,
+    a move changes some at most once a draw, the counts add up by reason, and an unknown
+    reason is refused by name."""
+    write_synthetic_dataset(tmp_path, samples=40, seed=4, shard_size=20, null_fraction=0.0)
+    shipped = BENCHMARKS.parent / "models" / "zero_step"
+    argv = [sys.executable, str(BENCHMARKS / "decision_stability.py"), "--model", str(shipped)]
+    argv += ["--test", str(tmp_path), "--draws", "3", "--json"]
+
+    def report(*extra: str) -> dict[str, Any]:
+        run = subprocess.run([*argv, *extra], check=True, capture_output=True, text=True)
+        return dict(json.loads(run.stdout.strip().splitlines()[-1]))
+
+    still = report("--com-mm", "0", "--momentum-rel", "0")
+    assert still["flip_fraction"] == 0.0 and still["samples"] == 40
+    moved = report("--com-mm", "50", "--momentum-rel", "0.2")
+    assert moved == {
+        **report("--com-mm", "50", "--momentum-rel", "0.2"),
+        "seconds": moved["seconds"],
+    }
+    draws = sum(n for _, n in moved["by_reason"].values())
+    changes = sum(k for k, _ in moved["by_reason"].values())
+    assert draws == 40 * 3 and moved["flip_fraction"] == changes / draws
+    assert 0 < moved["samples_flipping_once"] <= 1
+    unknown = subprocess.run([*argv, "--reasons", "torque_limt"], capture_output=True, text=True)
+    assert unknown.returncode != 0
+    assert "--reasons: torque_limt is no stored reason" in unknown.stderr
