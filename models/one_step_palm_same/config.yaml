@@ -1,7 +1,7 @@
-# Parameters of MLflow run 5539fe0503cd4b27adbb5455db1efe90, nested at the dots and typed
+# Parameters of MLflow run 01f04d5c79e04b50bd752f1f2d3f2157, nested at the dots and typed
 # (as logged, strings, in params.json).
 accuracy_floor: 0.9
-allow_incomplete_data: true
+allow_incomplete_data: false
 allow_labeler_mismatch: false
 batch_size: 256
 calibrate: true
