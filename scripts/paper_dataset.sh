@@ -115,8 +115,8 @@ for step in "${steps[@]}"; do
   if [[ -n "$reuse_root" && -d "$reuse_root/$split/$motion" ]]; then
     reuse=(reuse="$reuse_root/$split")
   fi
-  # A step whose Ray node did not start (exit 75, a busy machine) runs again after 2 min, up
-  # to 3 times; it resumes where it stood.
+  # A step whose Ray node did not start (exit 75, a busy machine) is tried up to 3 times in
+  # all, 2 min apart; each try resumes where the last stood.
   bash "$here/scripts/retry.sh" 3 120 75 -- \
     "${runner[@]}" "$py" -m workflows.generate motion="$motion" samples="$samples" seed="$seed" \
     out="$root/$split" mlflow.tracking_uri="$tracking" "${budget[@]}" "${reuse[@]}"
