@@ -37,10 +37,7 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
-import pyarrow as pa  # noqa: E402
-import pyarrow.compute as pc  # noqa: E402
-import pyarrow.dataset as pads  # noqa: E402
-from label_stability import perturbed  # noqa: E402  (beside this script)
+from label_stability import labelled_rows, perturbed  # noqa: E402  (beside this script)
 
 from capgen.features import problem_features  # noqa: E402
 from capgen.shards import MANIFEST_NAME, problems_from_table  # noqa: E402
@@ -60,18 +57,7 @@ def decision_stability(
 ) -> dict[str, Any]:
     """Count the decision changes of ``model`` on the labelled samples of ``folder`` (a
     motion folder); see the module docstring."""
-    table = pads.dataset(folder, format="parquet").to_table()
-    table = table.filter(pc.is_valid(table.column("captured")))  # labelled samples only
-    if reasons:
-        known = set(table.column("reason").to_pylist())
-        unknown = sorted(set(reasons) - known)
-        if unknown:
-            raise SystemExit(
-                f"--reasons: {', '.join(unknown)} is no stored reason of the labelled samples "
-                f"in {folder}; they have {', '.join(sorted(known))}"
-            )
-        table = table.filter(pc.is_in(table.column("reason"), value_set=pa.array(reasons)))
-    table = table.take(pc.sort_indices(table, sort_keys=[("sample_id", "ascending")]))
+    table = labelled_rows(folder, reasons)
     problems = problems_from_table(table)
     stored_reasons = np.array(table.column("reason").to_pylist())
     start = time.perf_counter()

@@ -82,6 +82,24 @@ def perturbed(
     )
 
 
+def labelled_rows(folder: Path, reasons: tuple[str, ...] = ()) -> pa.Table:
+    """The labelled rows of a motion folder (``captured`` not null), in ``sample_id`` order;
+    with ``reasons``, only those whose stored ``reason`` is one of them (an unknown one is a
+    usage error that lists the reasons there are)."""
+    table = pads.dataset(folder, format="parquet").to_table()
+    table = table.filter(pc.is_valid(table.column("captured")))
+    if reasons:
+        known = set(table.column("reason").to_pylist())
+        unknown = sorted(set(reasons) - known)
+        if unknown:
+            raise SystemExit(
+                f"--reasons: {', '.join(unknown)} is no stored reason of the labelled samples "
+                f"in {folder}; they have {', '.join(sorted(known))}"
+            )
+        table = table.filter(pc.is_in(table.column("reason"), value_set=pa.array(reasons)))
+    return table.take(pc.sort_indices(table, sort_keys=[("sample_id", "ascending")]))
+
+
 def random_rigid_motion(rng: np.random.Generator) -> pin.SE3:
     """A turn about the world Z axis, uniform in +-pi, and a horizontal shift, uniform in
     +-1 m per axis."""
@@ -107,18 +125,7 @@ def stability(
     folder = data / motion
     if not (folder / MANIFEST_NAME).is_file():
         raise SystemExit(f"--data: {folder} has no {MANIFEST_NAME}; give the dataset folder")
-    table = pads.dataset(folder, format="parquet").to_table()
-    table = table.filter(pc.is_valid(table.column("captured")))  # labelled samples only
-    if draw_reasons:
-        known = set(table.column("reason").to_pylist())
-        unknown = sorted(set(draw_reasons) - known)
-        if unknown:
-            raise SystemExit(
-                f"--reasons: {', '.join(unknown)} is no stored reason of the labelled samples "
-                f"in {folder}; they have {', '.join(sorted(known))}"
-            )
-        table = table.filter(pc.is_in(table.column("reason"), value_set=pa.array(draw_reasons)))
-    table = table.take(pc.sort_indices(table, sort_keys=[("sample_id", "ascending")]))
+    table = labelled_rows(folder, draw_reasons)
     if not 0 < n <= len(table):
         raise SystemExit(
             f"--n: {n} is not in 1..{len(table)} (labelled samples in {folder}"
