@@ -205,14 +205,13 @@ def connect_ray(cfg: RayConfig) -> bool:
     if ray.is_initialized():
         return False
     env = {"env_vars": dict(WORKER_ENV)}
+    if cfg.address is not None:
+        check_ray_address(cfg.address)
     try:
         if cfg.address is None:
             ray.init(num_cpus=cfg.num_cpus, include_dashboard=False, runtime_env=env)
         else:
-            check_ray_address(cfg.address)
             ray.init(address=cfg.address, runtime_env=env)
-    except RayUnavailableError:
-        raise
     except Exception as e:
         clear = ray_did_not_start(e, cfg)
         if clear is None:
